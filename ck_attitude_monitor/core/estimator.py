@@ -1,0 +1,552 @@
+"""
+The estimator: rejection policy + integrator + motion accumulators + noise model -> prediction.
+
+One instance per IMU stream. The node calls :meth:`AttitudeEstimator.add_sample` per message;
+the offline analyzer calls :meth:`AttitudeEstimator.add_samples` on arrays. Both run the same
+rules and give the same numbers to float rounding.
+
+Rules (documented in the README):
+
+* The first accepted sample after a reset only initialises (attitude ``initial_attitude``).
+* Rejected (counted by :class:`Reject`, never integrated): non-finite rate, ``|omega| >
+  max_rate``, zero stamp, no gyro data (driver flag), a stamp equal to the last accepted one
+  (duplicate) or before it by at most ``backward_jump_reset`` (backward).
+* A stamp more than ``backward_jump_reset`` before the last accepted one is a time jump (a
+  looping bag, a restarted clock): the estimator resets and the sample initialises.
+* A forward gap longer than ``max_gap`` is counted. Policy ``invalidate`` (default): the
+  integration window restarts after the gap (the unmeasured interval is *not* integrated), the
+  attitude is carried over it, and until the next reset the series is reported invalid with the
+  bound at 180 deg -- the rotation during the gap was not measured. Policy ``reset``: reset.
+* Changing the noise configuration takes effect from that moment: moments accumulated so far
+  are kept as an offset, the new model accumulates from the change (M2 adds exactly; M4 is
+  approximate across a change). The attitude is not touched.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass, field, replace
+from typing import Optional
+
+import numpy as np
+
+from .conventions import NS_PER_S, RAD_TO_DEG
+from .errors import ParameterError
+from .integrator import AttitudeIntegrator
+from .noise_models import (AngleReadoutNoise, Formula, Moments, MotionSummary, NoiseModel,
+                           WhiteRateNoise, check_order, check_value, psi_quantile,
+                           psi_quantile_array)
+
+NOISE_MODELS = ('rate_white', 'angle_white')
+GAP_POLICIES = ('invalidate', 'reset')
+
+
+class Reject(enum.Enum):
+    """Why a sample was not integrated (the value is the diagnostics key)."""
+
+    NON_FINITE = 'non_finite'
+    RATE_LIMIT = 'rate_limit'
+    ZERO_STAMP = 'zero_stamp'
+    DUPLICATE_STAMP = 'duplicate_stamp'
+    BACKWARD_STAMP = 'backward_stamp'
+    NO_GYRO_DATA = 'no_gyro_data'
+
+
+@dataclass(frozen=True)
+class EstimatorConfig:
+    """Validated estimator settings; the names are the node's parameter names."""
+
+    noise_model: str = 'rate_white'
+    gyro_noise_density: float = 2.0e-4
+    angle_noise_stddev: float = 1.0e-5
+    differentiation_time: float = 0.0
+    formula: str = 'verified'
+    order: int = 4
+    bound_probability: float = 0.99
+    max_gap: float = 0.1
+    max_rate: float = 35.0
+    backward_jump_reset: float = 1.0
+    gap_policy: str = 'invalidate'
+
+    def __post_init__(self) -> None:
+        if self.noise_model not in NOISE_MODELS:
+            raise ParameterError(f'noise_model must be one of {NOISE_MODELS}, '
+                                 f'got {self.noise_model!r}')
+        if self.formula not in tuple(f.value for f in Formula):
+            raise ParameterError(f"formula must be 'verified' or 'paper', got {self.formula!r}")
+        if self.gap_policy not in GAP_POLICIES:
+            raise ParameterError(f'gap_policy must be one of {GAP_POLICIES}, '
+                                 f'got {self.gap_policy!r}')
+        check_order(self.order)
+        check_value('gyro_noise_density', self.gyro_noise_density)
+        check_value('angle_noise_stddev', self.angle_noise_stddev)
+        check_value('differentiation_time', self.differentiation_time)
+        p = check_value('bound_probability', self.bound_probability)
+        if not 0.0 < p < 1.0:
+            raise ParameterError(f'bound_probability must lie in (0, 1), got {p!r}')
+        check_value('max_gap', self.max_gap, positive=True)
+        check_value('max_rate', self.max_rate, positive=True)
+        check_value('backward_jump_reset', self.backward_jump_reset)
+
+    def build_model(self, sample_period: float) -> NoiseModel:
+        """The noise model; for ``angle_white`` T = differentiation_time or the sample period."""
+        if self.noise_model == 'rate_white':
+            return WhiteRateNoise.from_noise_density(self.gyro_noise_density)
+        period = self.differentiation_time or sample_period
+        # placeholder period until two samples measure it (the moments are 0 until then)
+        period = np.where(np.asarray(period) > 0.0, period, 1.0)
+        return AngleReadoutNoise.from_readout(self.angle_noise_stddev, period)
+
+    def noise_key(self) -> tuple:
+        """The settings whose change starts a new noise segment."""
+        return (self.noise_model, self.gyro_noise_density, self.angle_noise_stddev,
+                self.differentiation_time, self.formula)
+
+
+@dataclass(frozen=True)
+class Prediction:
+    """Everything the node publishes about the error, from one snapshot."""
+
+    elapsed: float
+    k: float
+    period: float
+    m2: float
+    m4: float
+    phi2: float
+    bound_rad: float
+    law: str
+    series_valid: bool
+    validity_reason: str
+    covariance: tuple
+
+    @property
+    def rms_deg(self) -> float:
+        """``sqrt(<phi^2>)`` in degrees."""
+        return math.sqrt(max(self.phi2, 0.0)) * RAD_TO_DEG
+
+    @property
+    def bound_deg(self) -> float:
+        """The bound in degrees."""
+        return self.bound_rad * RAD_TO_DEG
+
+
+@dataclass
+class Health:
+    """Counters for diagnostics (since start; resets do not clear them)."""
+
+    accepted: int = 0
+    rejected: dict = field(default_factory=lambda: {r.value: 0 for r in Reject})
+    gaps: int = 0
+    resets: int = 0
+    last_stamp_ns: Optional[int] = None
+
+
+class _Sum:
+    """Neumaier-compensated running sum of floats."""
+
+    __slots__ = ('total', 'comp')
+
+    def __init__(self) -> None:
+        self.total = 0.0
+        self.comp = 0.0
+
+    def add(self, x: float) -> None:
+        t = self.total + x
+        if abs(self.total) >= abs(x):
+            self.comp += (self.total - t) + x
+        else:
+            self.comp += (x - t) + self.total
+        self.total = t
+
+    @property
+    def value(self) -> float:
+        return self.total + self.comp
+
+
+class _Segment:
+    """Motion accumulators since the start or the last noise-configuration change."""
+
+    def __init__(self, start_ns: Optional[int]) -> None:
+        self.start_ns = start_ns
+        self.samples = 0
+        self.raw_i2 = _Sum()
+        self.rot = [_Sum() for _ in range(3)]
+        self.tensor = [_Sum() for _ in range(6)]
+
+
+_TENSOR_INDEX = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
+
+
+class AttitudeEstimator:
+    """Integrated attitude and predicted error for one gyro stream (see module docstring)."""
+
+    def __init__(self, config: EstimatorConfig = EstimatorConfig(),
+                 initial_attitude=(1.0, 0.0, 0.0, 0.0)) -> None:
+        self.config = config
+        self.health = Health()
+        self._initial = tuple(initial_attitude)
+        self._reset_state()
+
+    # -- state -------------------------------------------------------------------------
+    def _reset_state(self) -> None:
+        self._model = self.config.build_model(0.0)
+        self.integrator = AttitudeIntegrator(self._model.semantics, self._initial)
+        self._first_ns: Optional[int] = None
+        self._last_ns: Optional[int] = None
+        self._segment = _Segment(None)
+        self._offset_m2 = 0.0
+        self._offset_m4 = 0.0
+        self._offset_cov = np.zeros((3, 3))
+        self._kt_exact: Optional[float] = 0.0
+        self._accepted_since_reset = 0
+        self._gap_note = ''
+
+    def reset(self, reason: str = 'requested',
+              initial_attitude: Optional[tuple] = None) -> str:
+        """Attitude back to ``initial_attitude`` (identity), moments to zero; say what was reset."""
+        if initial_attitude is not None:
+            self._initial = tuple(initial_attitude)
+        n = self._accepted_since_reset
+        elapsed = self.elapsed
+        self._reset_state()
+        self.health.resets += 1
+        return (f'reset ({reason}): attitude to identity and moments to zero after {n} samples '
+                f'over {elapsed:.6g} s')
+
+    def set_config(self, config: EstimatorConfig) -> None:
+        """Apply new settings; a noise change starts a new segment (see module docstring)."""
+        old = self.config
+        self.config = config
+        if config.noise_key() != old.noise_key() and self._last_ns is not None:
+            pred = self._segment_prediction(old)
+            self._offset_m2 += pred[0].m2
+            self._offset_m4 += pred[0].m4
+            self._offset_cov = self._offset_cov + pred[2]
+            seg_kt = pred[1]
+            self._kt_exact = (None if self._kt_exact is None or seg_kt is None
+                              else self._kt_exact + seg_kt)
+            self._segment = _Segment(self._last_ns)
+        self._model = config.build_model(self.sample_period)
+        if self._model.semantics is not self.integrator.semantics:
+            self.reset(f'noise_model changed to {config.noise_model}')
+
+    @property
+    def elapsed(self) -> float:
+        """Seconds from the first accepted sample (since reset) to the last."""
+        if self._first_ns is None:
+            return 0.0
+        return (self._last_ns - self._first_ns) / NS_PER_S
+
+    @property
+    def sample_period(self) -> float:
+        """Mean accepted sample period since reset, s (0 before two samples)."""
+        n = self._accepted_since_reset
+        return self.elapsed / (n - 1) if n > 1 else 0.0
+
+    @property
+    def rate_hz(self) -> float:
+        """Input rate measured from stamps, Hz."""
+        period = self.sample_period
+        return 1.0 / period if period > 0 else 0.0
+
+    @property
+    def attitude(self) -> tuple:
+        """Integrated attitude ``(w, x, y, z)`` at the last accepted stamp."""
+        return self.integrator.attitude
+
+    # -- the sample path ---------------------------------------------------------------
+    def classify(self, stamp_ns: int, wx: float, wy: float, wz: float,
+                 has_gyro: bool = True) -> Optional[Reject]:
+        """The reason to reject a sample, or None (no state change)."""
+        if not has_gyro:
+            return Reject.NO_GYRO_DATA
+        if not (math.isfinite(wx) and math.isfinite(wy) and math.isfinite(wz)):
+            return Reject.NON_FINITE
+        if stamp_ns == 0:
+            return Reject.ZERO_STAMP
+        if wx * wx + wy * wy + wz * wz > self.config.max_rate ** 2:
+            return Reject.RATE_LIMIT
+        last = self._last_ns
+        if last is not None and stamp_ns <= last:
+            if stamp_ns == last:
+                return Reject.DUPLICATE_STAMP
+            if last - stamp_ns <= self.config.backward_jump_reset * NS_PER_S:
+                return Reject.BACKWARD_STAMP
+        return None
+
+    def add_sample(self, stamp_ns: int, wx: float, wy: float, wz: float,
+                   has_gyro: bool = True) -> Optional[Reject]:
+        """Process one sample; return the rejection reason or None when integrated."""
+        stamp_ns = int(stamp_ns)
+        reason = self.classify(stamp_ns, wx, wy, wz, has_gyro)
+        if reason is not None:
+            self.health.rejected[reason.value] += 1
+            return reason
+        last = self._last_ns
+        if last is not None and stamp_ns < last:
+            self.reset('backward time jump')
+            last = None
+        elif last is not None and stamp_ns - last > self.config.max_gap * NS_PER_S:
+            last = self._handle_gap(stamp_ns, last)
+        self._accept(stamp_ns, wx, wy, wz, last)
+        return None
+
+    def _handle_gap(self, stamp_ns: int, last: int) -> Optional[int]:
+        self.health.gaps += 1
+        gap = (stamp_ns - last) / NS_PER_S
+        if self.config.gap_policy == 'reset':
+            self.reset(f'gap of {gap:.6g} s')
+            return None
+        self._gap_note = f'unmeasured gap of {gap:.6g} s before stamp {stamp_ns} ns'
+        self.integrator.reset(self.integrator.attitude)
+        return None
+
+    def _accept(self, stamp_ns: int, wx: float, wy: float, wz: float,
+                last: Optional[int]) -> None:
+        q_before = self.integrator.attitude
+        self.integrator.update(stamp_ns, wx, wy, wz)
+        if self._first_ns is None:
+            self._first_ns = stamp_ns
+            self._segment.start_ns = stamp_ns
+        if last is not None:
+            self._accumulate(q_before, wx, wy, wz, (stamp_ns - last) / NS_PER_S)
+        self._last_ns = stamp_ns
+        self._accepted_since_reset += 1
+        self.health.accepted += 1
+        self.health.last_stamp_ns = stamp_ns
+
+    def _accumulate(self, q: tuple, wx: float, wy: float, wz: float, dt: float) -> None:
+        seg = self._segment
+        seg.samples += 1
+        seg.raw_i2.add((wx * wx + wy * wy + wz * wz) * dt)
+        world = _rotate(q, wx, wy, wz)
+        for acc, c in zip(seg.rot, world):
+            acc.add(c * dt)
+        for acc, (i, j) in zip(seg.tensor, _TENSOR_INDEX):
+            acc.add(world[i] * world[j] * dt)
+
+    # -- the batch path ----------------------------------------------------------------
+    def add_samples(self, stamps_ns: np.ndarray, rates: np.ndarray,
+                    has_gyro: Optional[np.ndarray] = None) -> BatchResult:
+        """
+        Process many samples with the rules of :meth:`add_sample`, vectorised between events.
+
+        Events (the first sample after a reset, a time jump, a gap) go through the scalar path;
+        the spans between them through the batch integrator and cumulative sums.
+        """
+        stamps_ns = np.asarray(stamps_ns, dtype=np.int64)
+        rates = np.asarray(rates, dtype=float).reshape(-1, 3)
+        n = len(stamps_ns)
+        gyro = np.ones(n, bool) if has_gyro is None else np.asarray(has_gyro, bool)
+        static = self._static_rejects(stamps_ns, rates, gyro)
+        parts = []
+        pos = 0
+        while pos < n:
+            if self._last_ns is None:
+                cand = np.flatnonzero(static[pos:] < 0)
+                stop = pos + int(cand[0]) if cand.size else n
+                self._count_codes(static[pos:stop])
+                if stop < n:
+                    parts.append(self._scalar_one(stop, stamps_ns, rates))
+                pos = stop + 1
+                continue
+            stop, event = self._span_end(stamps_ns[pos:], static[pos:])
+            parts.append(self._run_span(pos, pos + stop, stamps_ns, rates, static))
+            pos += stop
+            if event:
+                parts.append(self._scalar_one(pos, stamps_ns, rates))
+                pos += 1
+        return BatchResult.concat([p for p in parts if p is not None])
+
+    def _static_rejects(self, stamps: np.ndarray, rates: np.ndarray,
+                        gyro: np.ndarray) -> np.ndarray:
+        """Per sample: -1 if it passes the order-independent checks, else a Reject index."""
+        codes = np.full(len(stamps), -1, dtype=np.int8)
+        order = list(Reject)
+        with np.errstate(invalid='ignore', over='ignore'):
+            too_fast = (rates * rates).sum(1) > self.config.max_rate ** 2
+        checks = ((Reject.RATE_LIMIT, too_fast), (Reject.ZERO_STAMP, stamps == 0),
+                  (Reject.NON_FINITE, ~np.isfinite(rates).all(1)), (Reject.NO_GYRO_DATA, ~gyro))
+        for reason, mask in checks:  # later checks take precedence, as in classify()
+            codes[mask] = order.index(reason)
+        return codes
+
+    def _count_codes(self, codes: np.ndarray) -> None:
+        counts = np.bincount(codes[codes >= 0], minlength=len(Reject))
+        for reason, count in zip(Reject, counts):
+            self.health.rejected[reason.value] += int(count)
+
+    def _scalar_one(self, i: int, stamps: np.ndarray, rates: np.ndarray):
+        if self.add_sample(int(stamps[i]), *rates[i]) is not None:
+            return None
+        pred = self.prediction()
+        return BatchResult(np.array([i]), np.array([stamps[i]]), np.array([self.attitude]),
+                           np.array([pred.m2]), np.array([pred.m4]), np.array([pred.phi2]),
+                           np.array([pred.bound_rad]), np.array([pred.series_valid]),
+                           np.array([pred.covariance]))
+
+    def _span_end(self, stamps: np.ndarray, static: np.ndarray) -> tuple:
+        """Length of the leading span free of events, and whether an event ends it."""
+        cand = static < 0
+        masked = np.where(cand, stamps, np.iinfo(np.int64).min)
+        prev = np.maximum.accumulate(np.concatenate([[self._last_ns], masked]))[:-1]
+        jump = cand & ((prev - stamps) > self.config.backward_jump_reset * NS_PER_S)
+        gap = cand & ((stamps - prev) > self.config.max_gap * NS_PER_S)
+        events = np.flatnonzero(jump | gap)
+        return (int(events[0]), True) if events.size else (len(stamps), False)
+
+    def _run_span(self, a: int, b: int, stamps: np.ndarray, rates: np.ndarray,
+                  static: np.ndarray):
+        codes = static[a:b].copy()
+        st_all = stamps[a:b]
+        cand = codes < 0
+        masked = np.where(cand, st_all, np.iinfo(np.int64).min)
+        prev = np.maximum.accumulate(np.concatenate([[self._last_ns], masked]))[:-1]
+        order = list(Reject)
+        codes[cand & (st_all == prev)] = order.index(Reject.DUPLICATE_STAMP)
+        codes[cand & (st_all < prev)] = order.index(Reject.BACKWARD_STAMP)
+        self._count_codes(codes)
+        idx = np.flatnonzero(codes < 0)
+        if idx.size == 0:
+            return None
+        st, w = st_all[idx], rates[a:b][idx]
+        q_first = self.integrator.attitude
+        att = self.integrator.update_many(st, w)
+        q_before = np.vstack([q_first, att[:-1]])
+        dt = np.diff(st, prepend=self._last_ns) / NS_PER_S
+        seg = self._segment
+        e2 = (w * w).sum(1) * dt
+        world = _rotate(tuple(q_before.T), w[:, 0], w[:, 1], w[:, 2])
+        cum_i2 = seg.raw_i2.value + np.cumsum(e2)
+        cum_rot = [acc.value + np.cumsum(c * dt) for acc, c in zip(seg.rot, world)]
+        cum_tensor = [acc.value + np.cumsum(world[i] * world[j] * dt)
+                      for acc, (i, j) in zip(seg.tensor, _TENSOR_INDEX)]
+        seg.raw_i2.add(float(e2.sum()))
+        for acc, c in zip(seg.rot, world):
+            acc.add(float((c * dt).sum()))
+        for acc, (i, j) in zip(seg.tensor, _TENSOR_INDEX):
+            acc.add(float((world[i] * world[j] * dt).sum()))
+        seg.samples += len(st)
+        n_before = self._accepted_since_reset
+        self._last_ns = int(st[-1])
+        self._accepted_since_reset += len(st)
+        self.health.accepted += len(st)
+        self.health.last_stamp_ns = self._last_ns
+        pred = self._predict_arrays(st, n_before, cum_i2, cum_rot, cum_tensor)
+        return BatchResult(a + idx, st, att, *pred)
+
+    def _predict_arrays(self, st: np.ndarray, n_before: int, cum_i2: np.ndarray,
+                        cum_rot: list, cum_tensor: list) -> tuple:
+        """Vectorised twin of :meth:`prediction` for the samples of one span."""
+        cfg = self.config
+        count = n_before + 1 + np.arange(len(st))
+        elapsed = (st - self._first_ns) / NS_PER_S
+        period = elapsed / np.maximum(count - 1, 1)
+        model = cfg.build_model(period)
+        t_seg = (st - self._segment.start_ns) / NS_PER_S
+        bias = model.rate_noise_power(period) * t_seg
+        tensor = np.empty((len(st), 3, 3))
+        for c, (i, j) in zip(cum_tensor, _TENSOR_INDEX):
+            tensor[:, i, j] = tensor[:, j, i] = c
+        tensor -= (bias / 3.0)[:, None, None] * np.eye(3)
+        motion = MotionSummary(t_seg, np.maximum(cum_i2 - bias, 0.0), tuple(cum_rot), tensor)
+        seg = model.moments(motion, Formula(cfg.formula), cfg.order)
+        live = t_seg > 0
+        seg = Moments(np.where(live, seg.m2, 0.0), np.where(live, seg.m4, 0.0), cfg.order)
+        m2, m4 = self._offset_m2 + seg.m2, self._offset_m4 + seg.m4
+        phi2 = m2 + (m4 if cfg.order >= 4 else 0.0)
+        kt = None
+        if self._kt_exact is not None and model.exact_kt():
+            kt = self._kt_exact + model.k * t_seg
+        bound = psi_quantile_array(cfg.bound_probability, phi2, kt)
+        valid = np.broadcast_to(model.validity(motion, seg)[0], st.shape).copy()
+        if self._gap_note:
+            valid[:] = False
+            bound = np.full(st.shape, math.pi)
+        shape = model.covariance_shape(motion)
+        trace = np.trace(shape, axis1=-2, axis2=-1)
+        scale = np.where(trace > 0, seg.phi2 / np.where(trace > 0, trace, 1.0), 0.0)
+        cov = self._offset_cov + shape * scale[:, None, None]
+        return (m2, m4, phi2, bound, valid, cov.reshape(-1, 9))
+
+    # -- predictions -------------------------------------------------------------------
+    def _motion(self, model: NoiseModel) -> MotionSummary:
+        seg = self._segment
+        if seg.start_ns is None or self._last_ns is None:
+            return MotionSummary()
+        t = (self._last_ns - seg.start_ns) / NS_PER_S
+        bias = float(model.rate_noise_power(self.sample_period)) * t
+        tensor = np.empty((3, 3))
+        for acc, (i, j) in zip(seg.tensor, _TENSOR_INDEX):
+            tensor[i, j] = tensor[j, i] = acc.value
+        tensor -= (bias / 3.0) * np.eye(3)
+        return MotionSummary(t, max(seg.raw_i2.value - bias, 0.0),
+                             tuple(a.value for a in seg.rot), tensor)
+
+    def _segment_prediction(self, config: EstimatorConfig) -> tuple:
+        model = config.build_model(self.sample_period)
+        motion = self._motion(model)
+        mom = model.moments(motion, Formula(config.formula), config.order)
+        if motion.elapsed == 0.0:
+            mom = Moments(0.0, 0.0, config.order)
+        shape = model.covariance_shape(motion)
+        trace = float(np.trace(shape))
+        cov = shape * (mom.phi2 / trace) if trace > 0 else np.zeros((3, 3))
+        seg_kt = model.k * motion.elapsed if model.exact_kt() else None
+        return mom, seg_kt, cov, model, motion
+
+    def prediction(self) -> Prediction:
+        """The predicted error now (moments, bound, validity, covariance)."""
+        cfg = self.config
+        seg_mom, seg_kt, seg_cov, model, motion = self._segment_prediction(cfg)
+        mom = Moments(self._offset_m2 + seg_mom.m2, self._offset_m4 + seg_mom.m4, cfg.order)
+        kt = None if (self._kt_exact is None or seg_kt is None) else self._kt_exact + seg_kt
+        bound, law = psi_quantile(cfg.bound_probability, mom.phi2, kt)
+        valid, reason = model.validity(motion, seg_mom)
+        if self._gap_note:
+            valid, reason, bound = False, self._gap_note, math.pi
+        cov = self._offset_cov + seg_cov
+        return Prediction(self.elapsed, model.k, model.period, mom.m2, mom.m4, mom.phi2,
+                          bound, law, bool(valid), reason, tuple(cov.ravel().tolist()))
+
+
+def _rotate(q: tuple, x: float, y: float, z: float) -> tuple:
+    """World-frame vector of body vector (x, y, z) under attitude ``q = (w, x, y, z)``."""
+    w, a, b, c = q
+    tx = 2.0 * (b * z - c * y)
+    ty = 2.0 * (c * x - a * z)
+    tz = 2.0 * (a * y - b * x)
+    return (x + w * tx + b * tz - c * ty,
+            y + w * ty + c * tx - a * tz,
+            z + w * tz + a * ty - b * tx)
+
+
+def config_from_mapping(values: dict, base: EstimatorConfig = EstimatorConfig()) -> EstimatorConfig:
+    """A validated config from a mapping of parameter names (unknown names are ignored)."""
+    known = {k: v for k, v in values.items() if k in EstimatorConfig.__dataclass_fields__}
+    return replace(base, **known)
+
+
+@dataclass
+class BatchResult:
+    """Per accepted sample outputs of :meth:`AttitudeEstimator.add_samples`."""
+
+    index: np.ndarray
+    stamps_ns: np.ndarray
+    attitude: np.ndarray
+    m2: np.ndarray
+    m4: np.ndarray
+    phi2: np.ndarray
+    bound_rad: np.ndarray
+    series_valid: np.ndarray
+    covariance: np.ndarray
+
+    @classmethod
+    def concat(cls, parts: list) -> 'BatchResult':
+        """Join results in order."""
+        if not parts:
+            return cls(np.empty(0, np.int64), np.empty(0, np.int64), np.empty((0, 4)),
+                       *(np.empty(0) for _ in range(4)), np.empty(0, bool), np.empty((0, 9)))
+        return cls(*(np.concatenate([getattr(p, f) for p in parts])
+                     for f in cls.__dataclass_fields__))
