@@ -105,6 +105,8 @@ def error_operator(q_true: np.ndarray, q_est: np.ndarray) -> np.ndarray:
     """
     The paper's ``v = u^+ u'`` as a quaternion, for true and estimated ROS orientations.
 
-    With ``u <-> conj(q)`` (see :mod:`.conventions`), ``u' = u v`` gives ``v = q_true (x) q_est*``.
+    In the convention of :func:`.conventions.quat_to_su2`, ``u' = u v`` gives
+    ``q_est = v (x) q_true``: v is the error applied in the world frame,
+    ``v = q_est (x) q_true*``.
     """
-    return quat_mul(q_true, quat_conj(q_est))
+    return quat_mul(q_est, quat_conj(q_true))

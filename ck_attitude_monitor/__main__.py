@@ -1,0 +1,7 @@
+"""``python -m ck_attitude_monitor <command>``."""
+
+import sys
+
+from .cli import main
+
+sys.exit(main())

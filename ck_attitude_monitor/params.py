@@ -1,0 +1,119 @@
+"""
+The node's parameters: one table (name, type, default, unit, range, description).
+
+``config/attitude_monitor.yaml`` holds the same defaults (a test keeps them equal); the node
+declares its parameters from this table; the estimator takes the subset it knows.
+"""
+
+from dataclasses import dataclass
+from typing import Optional, Sequence
+
+from .core.estimator import GAP_POLICIES, NOISE_MODELS, EstimatorConfig
+
+_DEFAULTS = EstimatorConfig()
+
+
+@dataclass(frozen=True)
+class Param:
+    """One parameter: type is float, int, bool or str; ranges are inclusive."""
+
+    name: str
+    type: type
+    default: object
+    unit: str
+    description: str
+    low: Optional[float] = None
+    high: Optional[float] = None
+    choices: Optional[Sequence[str]] = None
+    read_only: bool = False
+
+    def check(self, value) -> Optional[str]:
+        """Return why ``value`` is invalid for this parameter, or None."""
+        if self.type is float and isinstance(value, int) and not isinstance(value, bool):
+            value = float(value)
+        if type(value) is not self.type:
+            return f'{self.name} must be of type {self.type.__name__}, got {value!r}'
+        if self.type is float and value != value:
+            return f'{self.name} must not be NaN'
+        if self.low is not None and value < self.low:
+            return f'{self.name} must be >= {self.low} {self.unit}, got {value!r}'.replace('  ', ' ')
+        if self.high is not None and value > self.high:
+            return f'{self.name} must be <= {self.high} {self.unit}, got {value!r}'.replace('  ', ' ')
+        if self.choices is not None and value not in self.choices:
+            return f'{self.name} must be one of {tuple(self.choices)}, got {value!r}'
+        return None
+
+
+_INF = float('inf')
+
+PARAMETERS = (
+    Param('noise_model', str, _DEFAULTS.noise_model, '',
+          'rate_white: white rate noise (2.1), point-rate samples; angle_white: noise on the '
+          'integrated-angle readout (2.2), interval-average samples', choices=NOISE_MODELS),
+    Param('gyro_noise_density', float, _DEFAULTS.gyro_noise_density, 'rad/s/sqrt(Hz)',
+          'rate_white: noise density N (Kalibr gyroscope_noise_density); K = N^2', 0.0, 1.0),
+    Param('angle_noise_stddev', float, _DEFAULTS.angle_noise_stddev, 'rad',
+          'angle_white: per-reading angle noise sigma_n; K = sigma_n^2 / T', 0.0, 1.0),
+    Param('differentiation_time', float, _DEFAULTS.differentiation_time, 's',
+          'angle_white: differentiation time T; 0 = the sample period measured from stamps',
+          0.0, 10.0),
+    Param('formula', str, _DEFAULTS.formula, '',
+          'verified: the sampled-sensor forms of PAPER.md; paper: (3.7b), (4.4) as printed',
+          choices=('verified', 'paper')),
+    Param('order', int, _DEFAULTS.order, '', 'series order of <phi^2>: 2 (M2) or 4 (M2 + M4)',
+          2, 4, choices=(2, 4)),
+    Param('bound_probability', float, _DEFAULTS.bound_probability, '',
+          'probability of the published bound quantile of the physical error angle',
+          0.5, 0.9999),
+    Param('warn_bound_deg', float, 5.0, 'deg', 'diagnostics WARN above this bound', 0.0, 180.0),
+    Param('error_bound_deg', float, 20.0, 'deg', 'diagnostics ERROR above this bound',
+          0.0, 180.0),
+    Param('max_gap', float, _DEFAULTS.max_gap, 's',
+          'a forward stamp gap longer than this is not integrated (see gap_policy)', 1e-6, 3600.0),
+    Param('gap_policy', str, _DEFAULTS.gap_policy, '',
+          'invalidate: carry the attitude, report the series invalid and the bound 180 deg '
+          'until reset; reset: reset at the gap', choices=GAP_POLICIES),
+    Param('max_rate', float, _DEFAULTS.max_rate, 'rad/s',
+          'samples with |omega| above this are rejected', 1e-3, 1e4),
+    Param('backward_jump_reset', float, _DEFAULTS.backward_jump_reset, 's',
+          'a stamp this far before the last one resets (looping bag); smaller steps back '
+          'are rejected', 0.0, 1e9),
+    Param('publish_every_n', int, 1, 'samples', 'publish the outputs every n-th accepted sample',
+          1, 100000),
+    Param('diagnostics_period', float, 1.0, 's', 'period of /diagnostics', 0.01, 3600.0),
+    Param('stale_timeout', float, 2.0, 's',
+          'diagnostics STALE when no valid input arrived for this long', 0.01, 3600.0),
+    Param('use_message_covariance', bool, False, '',
+          'rate_white: take K = angular_velocity_covariance[0] x sample period when the driver '
+          'fills it'),
+)
+
+BY_NAME = {p.name: p for p in PARAMETERS}
+PARAMETERS_BY_NAME = BY_NAME
+
+
+def defaults() -> dict:
+    """Parameter name -> default value."""
+    return {p.name: p.default for p in PARAMETERS}
+
+
+def validate(values: dict) -> Optional[str]:
+    """Why a set of parameter values is invalid (first problem), or None."""
+    for name, value in values.items():
+        if name in BY_NAME:
+            problem = BY_NAME[name].check(value)
+            if problem:
+                return problem
+    merged = {**defaults(), **values}
+    if merged['warn_bound_deg'] > merged['error_bound_deg']:
+        return (f"warn_bound_deg ({merged['warn_bound_deg']}) must not exceed "
+                f"error_bound_deg ({merged['error_bound_deg']})")
+    return None
+
+
+def estimator_config(values: dict) -> EstimatorConfig:
+    """The estimator's config from parameter values (raises ParameterError if invalid)."""
+    merged = {**defaults(), **values}
+    fields = EstimatorConfig.__dataclass_fields__
+    return EstimatorConfig(**{k: (float(v) if fields[k].type == 'float' else v)
+                              for k, v in merged.items() if k in fields})

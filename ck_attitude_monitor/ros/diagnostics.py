@@ -1,0 +1,28 @@
+"""diagnostic_msgs from the ROS-free logic of :mod:`ck_attitude_monitor.health`."""
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+
+from .. import health
+
+_LEVELS = {health.OK: DiagnosticStatus.OK, health.WARN: DiagnosticStatus.WARN,
+           health.ERROR: DiagnosticStatus.ERROR, health.STALE: DiagnosticStatus.STALE}
+
+
+def diagnostic_status(snap: health.Snapshot, values: dict, hardware_id: str,
+                      internal_errors: int = 0) -> DiagnosticStatus:
+    """One DiagnosticStatus named ``attitude_monitor: attitude error``."""
+    level, message = health.level_and_message(snap, values['warn_bound_deg'],
+                                              values['error_bound_deg'], values['stale_timeout'])
+    pairs = health.key_values(snap) + [('internal errors', str(internal_errors))]
+    return DiagnosticStatus(level=_LEVELS[level], name=health.STATUS_NAME, message=message,
+                            hardware_id=hardware_id,
+                            values=[KeyValue(key=k, value=v) for k, v in pairs])
+
+
+def diagnostic_array(snap: health.Snapshot, values: dict, hardware_id: str, stamp,
+                     internal_errors: int = 0) -> DiagnosticArray:
+    """The /diagnostics message."""
+    arr = DiagnosticArray()
+    arr.header.stamp = stamp
+    arr.status = [diagnostic_status(snap, values, hardware_id, internal_errors)]
+    return arr

@@ -1,0 +1,259 @@
+"""
+``attitude_monitor``: integrates sensor_msgs/Imu rates and publishes the predicted error bound.
+
+Wiring only: every number comes from :class:`ck_attitude_monitor.core.estimator.AttitudeEstimator`
+(the offline analyzer runs the same code). Interface tables are in the README.
+"""
+
+import math
+import sys
+import time
+from typing import Optional
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
+                                SetParametersResult)
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, qos_profile_sensor_data
+from rclpy.qos_overriding_options import QoSOverridingOptions
+from sensor_msgs.msg import Imu
+from std_msgs.msg import Float64
+from std_srvs.srv import Trigger
+
+from .. import params
+from ..core.errors import ParameterError
+from ..core.estimator import AttitudeEstimator, EstimatorConfig
+from ..health import Snapshot
+from .convert import stamp_to_ns
+from .diagnostics import diagnostic_array
+
+NODE_NAME = 'attitude_monitor'
+INPUT_TOPIC = 'imu/data_raw'
+OUTPUT_TOPIC = 'imu/data'
+_NOISE_KEYS = ('noise_model', 'gyro_noise_density', 'angle_noise_stddev',
+               'differentiation_time', 'formula', 'order', 'bound_probability', 'max_gap',
+               'max_rate', 'backward_jump_reset', 'gap_policy')
+_LOG_THROTTLE_S = 5.0
+
+
+def _descriptor(p: params.Param) -> ParameterDescriptor:
+    unit = f' [{p.unit}]' if p.unit else ''
+    d = ParameterDescriptor(description=f'{p.description}{unit}', read_only=p.read_only)
+    if p.choices is not None:
+        d.additional_constraints = f'one of {", ".join(str(c) for c in p.choices)}'
+    if p.type is float and p.low is not None:
+        d.floating_point_range = [FloatingPointRange(from_value=float(p.low),
+                                                     to_value=float(p.high), step=0.0)]
+    if p.type is int and p.low is not None:
+        step = 2 if p.name == 'order' else 1
+        d.integer_range = [IntegerRange(from_value=int(p.low), to_value=int(p.high), step=step)]
+    return d
+
+
+class AttitudeMonitor(Node):
+    """The node; ``kwargs`` go to :class:`rclpy.node.Node` (context, parameter_overrides...)."""
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__(NODE_NAME, **kwargs)
+        self._values = {p.name: self.declare_parameter(p.name, p.default, _descriptor(p)).value
+                        for p in params.PARAMETERS}
+        problem = params.validate(self._values)
+        if problem:
+            raise ParameterError(f'invalid parameter: {problem}')
+        self.estimator = AttitudeEstimator(params.estimator_config(self._values))
+        self._frame_id = ''
+        self._accepted_since_publish = 0
+        self._last_valid_input: Optional[float] = None
+        self._internal_errors = 0
+        self._last_log = {}
+        self._out = Imu()
+        self._phi2_msg = Float64()
+        self._bound_msg = Float64()
+        self._covariance_k: Optional[float] = None
+
+        self._sub = self.create_subscription(
+            Imu, INPUT_TOPIC, self._on_imu, qos_profile_sensor_data,
+            qos_overriding_options=QoSOverridingOptions.with_default_policies())
+        self._imu_pub = self.create_publisher(
+            Imu, OUTPUT_TOPIC, QoSProfile(depth=10),
+            qos_overriding_options=QoSOverridingOptions.with_default_policies())
+        self._phi2_pub = self.create_publisher(Float64, '~/phi2', 10)
+        self._bound_pub = self.create_publisher(Float64, '~/bound_deg', 10)
+        self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self._reset_srv = self.create_service(Trigger, '~/reset', self._on_reset)
+        self._diag_timer = self.create_timer(self._values['diagnostics_period'],
+                                             self._publish_diagnostics)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.get_logger().info('started: ' + ', '.join(f'{k}={v!r}'
+                                                          for k, v in self._values.items()))
+
+    # -- input -------------------------------------------------------------------------
+    def _on_imu(self, msg: Imu) -> None:
+        try:
+            self._process(msg)
+        except Exception as exc:  # the callback must never raise into the executor
+            self._internal_errors += 1
+            self._throttled('internal', f'internal error on an Imu message: {exc!r}', error=True)
+
+    def _process(self, msg: Imu) -> None:
+        w = msg.angular_velocity
+        cov0 = msg.angular_velocity_covariance[0]
+        est = self.estimator
+        reason = est.add_sample(stamp_to_ns(msg.header.stamp), w.x, w.y, w.z, cov0 != -1.0)
+        if reason is not None:
+            self._throttled(reason.value, f'rejected an Imu sample: {reason.value} '
+                            f'(stamp {msg.header.stamp.sec}.{msg.header.stamp.nanosec:09d}, '
+                            f'rate ({w.x}, {w.y}, {w.z}))')
+            return
+        self._last_valid_input = time.monotonic()
+        self._frame_id = msg.header.frame_id
+        if self._values['use_message_covariance'] and cov0 > 0.0:
+            self._apply_message_covariance(cov0)
+        self._accepted_since_publish += 1
+        if self._accepted_since_publish < self._values['publish_every_n']:
+            return
+        self._accepted_since_publish = 0
+        self._publish(msg)
+
+    def _publish(self, msg: Imu) -> None:
+        pred = self.estimator.prediction()
+        out = self._out
+        out.header = msg.header
+        qw, qx, qy, qz = self.estimator.attitude
+        o = out.orientation
+        o.x, o.y, o.z, o.w = qx, qy, qz, qw
+        out.orientation_covariance = pred.covariance
+        out.angular_velocity = msg.angular_velocity
+        out.angular_velocity_covariance = msg.angular_velocity_covariance
+        out.linear_acceleration = msg.linear_acceleration
+        out.linear_acceleration_covariance = msg.linear_acceleration_covariance
+        self._imu_pub.publish(out)
+        self._phi2_msg.data = pred.phi2
+        self._phi2_pub.publish(self._phi2_msg)
+        self._bound_msg.data = pred.bound_deg
+        self._bound_pub.publish(self._bound_msg)
+
+    def _apply_message_covariance(self, cov0: float) -> None:
+        """Take K from the driver's rate variance x the measured sample period (1 % hysteresis)."""
+        period = self.estimator.sample_period
+        if period <= 0.0:
+            return
+        k = cov0 * period
+        if self._covariance_k is not None and abs(k / self._covariance_k - 1.0) <= 0.01:
+            return
+        self._covariance_k = k
+        cfg = self.estimator.config
+        if cfg.noise_model == 'rate_white':
+            new = EstimatorConfig(**{**cfg.__dict__, 'gyro_noise_density': math.sqrt(k)})
+        else:
+            t = cfg.differentiation_time or period
+            new = EstimatorConfig(**{**cfg.__dict__,
+                                     'angle_noise_stddev': t * math.sqrt(cov0 / 2.0)})
+        self.estimator.set_config(new)
+        self.get_logger().info(f'noise from angular_velocity_covariance: K = {k:.6g} rad^2/s')
+
+    def _throttled(self, key: str, text: str, error: bool = False) -> None:
+        now = time.monotonic()
+        if now - self._last_log.get(key, -math.inf) >= _LOG_THROTTLE_S:
+            self._last_log[key] = now
+            (self.get_logger().error if error else self.get_logger().warning)(text)
+
+    # -- diagnostics, reset, parameters ------------------------------------------------
+    def snapshot(self) -> Snapshot:
+        """The current health snapshot (for diagnostics and tests)."""
+        since = (None if self._last_valid_input is None
+                 else time.monotonic() - self._last_valid_input)
+        return Snapshot(self.estimator.prediction(), self.estimator.health,
+                        self.estimator.rate_hz, since, self._values['bound_probability'])
+
+    def _publish_diagnostics(self) -> None:
+        try:
+            arr = diagnostic_array(self.snapshot(), self._values, self._frame_id,
+                                   self.get_clock().now().to_msg(), self._internal_errors)
+            self._diag_pub.publish(arr)
+        except Exception as exc:
+            self._internal_errors += 1
+            self._throttled('diagnostics', f'diagnostics failed: {exc!r}', error=True)
+
+    def _on_reset(self, request: Trigger.Request, response: Trigger.Response):
+        response.message = self.estimator.reset('~/reset service')
+        self._accepted_since_publish = 0
+        response.success = True
+        self.get_logger().info(response.message)
+        return response
+
+    def _on_set_parameters(self, changes) -> SetParametersResult:
+        new_values = dict(self._values)
+        for change in changes:
+            if change.name not in params.BY_NAME:
+                continue
+            new_values[change.name] = change.value
+        problem = params.validate(new_values)
+        if problem is None:
+            try:
+                config = params.estimator_config(new_values)
+            except ParameterError as exc:
+                problem = str(exc)
+        if problem is not None:
+            self.get_logger().warning(f'parameter change rejected: {problem}')
+            return SetParametersResult(successful=False, reason=problem)
+        old_period = self._values['diagnostics_period']
+        self._values = new_values
+        if any(new_values[k] != getattr(self.estimator.config, k) for k in _NOISE_KEYS):
+            self.estimator.set_config(config)
+            self._covariance_k = None
+        if new_values['diagnostics_period'] != old_period:
+            self._diag_timer.cancel()
+            self.destroy_timer(self._diag_timer)
+            self._diag_timer = self.create_timer(new_values['diagnostics_period'],
+                                                 self._publish_diagnostics)
+        return SetParametersResult(successful=True)
+
+
+def make_executor(context=None):
+    """The executor that keeps up: EventsExecutor where available (see README)."""
+    try:
+        from rclpy.experimental import EventsExecutor
+        return EventsExecutor(context=context)
+    except ImportError:  # pragma: no cover - older rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        return SingleThreadedExecutor(context=context)
+
+
+def spin(node: Node, executor, context=None) -> None:
+    """Spin with ``spin_once`` timeouts (EventsExecutor.spin() without one never runs callbacks)."""
+    executor.add_node(node)
+    while rclpy.ok(context=context):
+        executor.spin_once(timeout_sec=0.1)
+
+
+def main(args=None) -> int:
+    """``ros2 run ck_attitude_monitor attitude_monitor [--ros-args ...]``."""
+    rclpy.init(args=args)
+    node = None
+    executor = None
+    code = 0
+    try:
+        node = AttitudeMonitor()
+        executor = make_executor()
+        spin(node, executor)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except (ParameterError, rclpy.exceptions.InvalidParameterTypeException,
+            rclpy.exceptions.InvalidParameterValueException,
+            rclpy.exceptions.ParameterException) as exc:
+        print(f'[{NODE_NAME}] start-up failed: {exc}', file=sys.stderr)
+        code = 2
+    finally:
+        if executor is not None:
+            executor.shutdown(timeout_sec=1.0)
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+if __name__ == '__main__':
+    sys.exit(main())

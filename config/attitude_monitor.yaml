@@ -1,0 +1,21 @@
+# Defaults of the attitude_monitor node (units in the comments).
+# A test keeps this file equal to the declarations in ck_attitude_monitor/params.py.
+/**:
+  ros__parameters:
+    noise_model: 'rate_white'  # rate_white: white rate noise (2.1), point-rate samples
+    gyro_noise_density: 0.0002  # [rad/s/sqrt(Hz)] rate_white: noise density N (Kalibr gyroscope_noise_density)
+    angle_noise_stddev: 1e-05  # [rad] angle_white: per-reading angle noise sigma_n
+    differentiation_time: 0.0  # [s] angle_white: differentiation time T
+    formula: 'verified'  # verified: the sampled-sensor forms of PAPER.md
+    order: 4  # series order of <phi^2>: 2 (M2) or 4 (M2 + M4)
+    bound_probability: 0.99  # probability of the published bound quantile of the physical
+    warn_bound_deg: 5.0  # [deg] diagnostics WARN above this bound
+    error_bound_deg: 20.0  # [deg] diagnostics ERROR above this bound
+    max_gap: 0.1  # [s] a forward stamp gap longer than this is not integrated (see
+    gap_policy: 'invalidate'  # invalidate: carry the attitude, report the series invalid an
+    max_rate: 35.0  # [rad/s] samples with |omega| above this are rejected
+    backward_jump_reset: 1.0  # [s] a stamp this far before the last one resets (looping bag)
+    publish_every_n: 1  # [samples] publish the outputs every n-th accepted sample
+    diagnostics_period: 1.0  # [s] period of /diagnostics
+    stale_timeout: 2.0  # [s] diagnostics STALE when no valid input arrived for this long
+    use_message_covariance: false  # rate_white: take K = angular_velocity_covariance[0] x sample

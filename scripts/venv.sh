@@ -1,0 +1,25 @@
+#!/usr/bin/env bash
+# Source me: create (once) and activate the project's virtual environment, set the ROS
+# environment variables every process of this project runs with.
+set -euo pipefail
+ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+VENV="${CK_VENV:-$ROOT/.venv}"
+STAMP="$VENV/.requirements.sha256"
+want="$(sha256sum "$ROOT/requirements.txt" "$ROOT/setup.py" | sha256sum | cut -d' ' -f1)"
+if [ ! -x "$VENV/bin/python" ] || [ "$(cat "$STAMP" 2>/dev/null)" != "$want" ]; then
+  echo "[venv] installing into $VENV (requirements.txt changed or first run)" >&2
+  python3 -m venv "$VENV"
+  "$VENV/bin/python" -m pip install -q --disable-pip-version-check -r "$ROOT/requirements.txt"
+  "$VENV/bin/python" -m pip install -q --disable-pip-version-check --no-deps --no-build-isolation -e "$ROOT"
+  echo "$want" > "$STAMP"
+fi
+set +u
+# shellcheck disable=SC1091
+source "$VENV/bin/activate"
+set -u
+# The venv is an ament prefix (the ros-jazzy-* wheels install their share/ there).
+export AMENT_PREFIX_PATH="$VENV${AMENT_PREFIX_PATH:+:$AMENT_PREFIX_PATH}"
+# Keep all DDS traffic on loopback (the default sends multicast discovery off the machine).
+export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
+export PYTHONPATH="$ROOT${PYTHONPATH:+:$PYTHONPATH}"
+set +eu

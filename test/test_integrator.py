@@ -1,0 +1,111 @@
+"""The integrator: convergence order on classical coning, non-uniform stamps, batch = streaming."""
+
+import math
+
+import numpy as np
+import pytest
+
+from ck_attitude_monitor import baselines
+from ck_attitude_monitor.core.errors import InputError
+from ck_attitude_monitor.core.integrator import AttitudeIntegrator, RateSemantics, integrate
+from ck_attitude_monitor.core.su2 import error_operator, su2_angle
+from ck_attitude_monitor.synth import ConingMotion, Stamps
+
+CONING = ConingMotion(math.radians(10.0), 2 * math.pi * 2.0)
+
+
+def coning_error(rate_hz, method=integrate, jitter=0.0, seed=0):
+    stamps = Stamps(rate_hz, 10.0, jitter=jitter, seed=seed)
+    t = stamps.seconds()
+    q0 = CONING.attitude(t[:1])[0]
+    q = method(stamps.values, CONING.rate(t), q0=q0) if method is integrate else \
+        method(stamps.values, CONING.rate(t), q0)
+    q_end = q[-1] if q.ndim == 2 else q
+    return float(su2_angle(error_operator(CONING.attitude(t[-1:])[0], q_end)))
+
+
+def test_coning_drift_table_at_200_hz():
+    """PAPER-level facts of the issue: first order 6.4e-4, trapezoid 1.2e-3, ours 9.3e-7 rad."""
+    ours = coning_error(200)
+    first = coning_error(200, baselines.first_order)
+    trap = coning_error(200, baselines.trapezoid_coning)
+    assert first == pytest.approx(6.4e-4, rel=0.02)
+    assert trap == pytest.approx(1.2e-3, rel=0.05)
+    assert ours == pytest.approx(9.3e-7, rel=0.02)
+    assert first / ours >= 100.0
+
+
+def test_global_order_at_least_3_5():
+    errors = [coning_error(hz) for hz in (100, 200, 400)]
+    orders = [math.log2(a / b) for a, b in zip(errors, errors[1:])]
+    assert min(orders) >= 3.5, orders
+
+
+def test_non_uniform_stamps_keep_the_order():
+    """20 % uniform jitter on the stamps: still fourth order (the cubic uses true times)."""
+    errors = [coning_error(hz, jitter=0.2, seed=5) for hz in (100, 200, 400)]
+    orders = [math.log2(a / b) for a, b in zip(errors, errors[1:])]
+    assert min(orders) >= 3.5, (errors, orders)
+    assert errors[1] < 2e-6
+
+
+@pytest.mark.parametrize('semantics', list(RateSemantics))
+def test_batch_equals_streaming_and_chunking(rng, semantics):
+    stamps = Stamps(250.0, 8.0, jitter=0.3, seed=2).values
+    rates = rng.normal(0.0, 1.5, (len(stamps), 3))
+    batch = integrate(stamps, rates, semantics)
+    it = AttitudeIntegrator(semantics)
+    stream = np.array([it.update(s, *w) for s, w in zip(stamps, rates)])
+    np.testing.assert_allclose(batch, stream, atol=1e-14, rtol=0)
+    it = AttitudeIntegrator(semantics)
+    cuts = [0, 1, 2, 3, 5, 9, 200, 201, 777, len(stamps)]
+    mixed = [it.update_many(stamps[a:b], rates[a:b]) for a, b in zip(cuts, cuts[1:])]
+    np.testing.assert_allclose(np.vstack(mixed), batch, atol=1e-14, rtol=0)
+
+
+def test_interval_semantics_is_the_product_of_measured_increments():
+    """Delta-angle samples: the attitude is exactly prod exp(w_k (t_k - t_{k-1}))."""
+    stamps = np.array([0, 10, 25, 31], dtype=np.int64) * 1_000_000 + 5
+    rates = np.array([[9.0, 9.0, 9.0], [1.0, 0.0, 0.0], [0.0, 2.0, 0.0], [0.0, 0.0, 3.0]])
+    from ck_attitude_monitor.core.su2 import exp_rotvec, quat_mul
+    expect = np.array([1.0, 0, 0, 0])
+    for w, h in zip(rates[1:], np.diff(stamps) / 1e9):
+        expect = quat_mul(expect, exp_rotvec(w * h))
+    got = integrate(stamps, rates, RateSemantics.INTERVAL)[-1]
+    np.testing.assert_allclose(got, expect, atol=1e-15)
+
+
+def test_stamps_must_increase():
+    it = AttitudeIntegrator()
+    it.update(10, 0, 0, 0)
+    with pytest.raises(InputError, match='does not follow'):
+        it.update(10, 0, 0, 0)
+    with pytest.raises(InputError, match='increase strictly'):
+        it.update_many(np.array([20, 20]), np.zeros((2, 3)))
+    assert it.count == 1
+
+
+def test_unit_norm_error_over_ten_million_steps(rng):
+    """Renormalisation: |q| - 1 stays below 1e-12 after 1e7 batch steps (in chunks)."""
+    it = AttitudeIntegrator()
+    chunk = 1_000_000
+    rates = rng.normal(0.0, 3.0, (chunk, 3))
+    for i in range(10):
+        stamps = (np.arange(chunk, dtype=np.int64) + i * chunk + 1) * 1_000_000
+        out = it.update_many(stamps, rates)
+    assert it.count == 10 * chunk
+    assert abs(np.linalg.norm(out[-1]) - 1.0) < 1e-12
+    assert np.max(np.abs(np.linalg.norm(out, axis=1) - 1.0)) < 1e-12
+
+
+@pytest.mark.slow
+def test_unit_norm_error_streaming_ten_million_steps():
+    """The same through the streaming path (about 3 minutes)."""
+    it = AttitudeIntegrator()
+    rng = np.random.default_rng(7)
+    rates = rng.normal(0.0, 3.0, (1000, 3)).tolist()
+    stamp = 0
+    for i in range(10_000_000):
+        stamp += 1_000_000
+        it.update(stamp, *rates[i % 1000])
+    assert abs(math.sqrt(sum(c * c for c in it.attitude)) - 1.0) < 1e-12

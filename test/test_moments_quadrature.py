@@ -1,0 +1,132 @@
+"""Closed forms against direct grid evaluation of (3.4) and (4.2), and stationary relations."""
+
+import math
+
+import numpy as np
+import pytest
+
+from ck_attitude_monitor.core import moments as mom
+from ck_attitude_monitor.core import quadrature as quad
+
+
+def planar_grid(n, duration):
+    widths = np.full(n, duration / n)
+    mid = (np.arange(n) + 0.5) * duration / n
+    return widths, mid
+
+
+def test_white_m2_any_planar_motion():
+    """(3.4) with R = K delta on a grid equals 3Kt (3.7a) for any F(t)."""
+    k, t = 0.3, 2.0
+    widths, mid = planar_grid(200, t)
+    for f_angle in (0 * mid, 3 * mid + 0.5 * np.sin(2 * mid), 40 * mid ** 2):
+        assert quad.m2_grid_planar(widths, quad.white_covariance(k, widths), f_angle) == \
+            pytest.approx(mom.m2_white(k, t), rel=1e-12)
+
+
+def test_white_m2_general_motion_with_rotation_matrices(rng):
+    """Non-planar motion: the trace of the relative rotation replaces 1 + 2 cos F12."""
+    from scipy.spatial.transform import Rotation
+    k, t, n = 0.2, 1.0, 100
+    widths, _ = planar_grid(n, t)
+    rot = Rotation.from_rotvec(np.cumsum(rng.normal(0, 0.3, (n, 3)), axis=0)).as_matrix()
+    assert quad.m2_grid(widths, quad.white_covariance(k, widths), rot) == \
+        pytest.approx(3 * k * t, rel=1e-12)
+
+
+def test_white_m4_4_3_converges_on_the_grid():
+    """(4.2) on the grid converges to -K^2 t^2 / 4 (4.3) as O(1/N), independent of F."""
+    k, t = 0.3, 2.0
+    errors = []
+    for n in (20, 40):
+        widths, mid = planar_grid(n, t)
+        value = quad.m4_grid_planar(widths, quad.white_covariance(k, widths),
+                                    3 * mid + 0.5 * np.sin(2 * mid))
+        errors.append(abs(value - mom.m4_white(k, t)))
+    assert errors[1] < 0.6 * errors[0]
+    assert errors[1] / abs(mom.m4_white(k, t)) < 0.03     # 1/(2N) relative at N = 40
+
+
+@pytest.mark.parametrize('n', [30, 60])
+def test_readout_static_m2_and_m4_are_the_verified_forms(n):
+    """Sampled angle readout, static: the grid gives 6KT and 3/2 K^2Tt - 9/2 K^2T^2 exactly."""
+    k, period = 0.1, 0.01
+    t = n * period
+    widths, mid = planar_grid(n, t)
+    cov = quad.readout_covariance(k, period, n)
+    assert quad.m2_grid_planar(widths, cov, 0 * mid) == pytest.approx(
+        mom.m2_angle_verified(k, period, 0.0), rel=1e-12)
+    assert quad.m4_grid_planar(widths, cov, 0 * mid) == pytest.approx(
+        mom.m4_angle_verified(k, period, t, 0.0, 0.0), rel=1e-10)
+    # ... and (4.4) as printed does not (PAPER.md)
+    assert abs(mom.m4_angle_paper(k, period, t, 0.0) - mom.m4_angle_verified(
+        k, period, t, 0.0, 0.0)) > 3 * abs(mom.m4_angle_verified(k, period, t, 0.0, 0.0))
+
+
+@pytest.mark.parametrize('f', [5.0, 10.0, 20.0])
+def test_readout_rotating_m2_is_6kt_plus_2kt2_i2(f):
+    """Rotating: M2 = 6KT + 2KT^2 int f^2 up to the O(K T^4 f^4 t) of PAPER.md."""
+    k, period, n = 0.1, 0.01, 200
+    t = n * period
+    widths, mid = planar_grid(n, t)
+    grid = quad.m2_grid_planar(widths, quad.readout_covariance(k, period, n), f * mid)
+    closed = mom.m2_angle_verified(k, period, f * f * t)
+    fourth = k * period ** 4 * f ** 4 * t / period           # the neglected order
+    assert abs(grid - closed) <= fourth
+    assert abs(grid - mom.m2_angle_paper(k, period, f * f * t)) > 5 * k * period
+
+
+def test_gauss_markov_recursion_against_quadrature_of_3_4():
+    """The O(1) recursion of PAPER.md against the grid; the midpoint grid converges as O(h^2)."""
+    s2, tau_c, t = 0.2, 0.3, 4.0
+    times = np.linspace(0, t, 4001)
+    recursion = mom.m2_gauss_markov_planar(s2, tau_c, times, 2.0 * times)[-1]
+    diffs = []
+    for n in (400, 800):
+        widths, mid = planar_grid(n, t)
+        cov = quad.kernel_covariance(lambda a, b: s2 * np.exp(-np.abs(a - b) / tau_c), mid)
+        diffs.append(quad.m2_grid_planar(widths, cov, 2.0 * mid) - recursion)
+    # the O(h^2) error quarters; the Richardson-extrapolated grid value meets the recursion
+    assert diffs[1] == pytest.approx(diffs[0] / 4, rel=0.02)
+    assert abs((4 * diffs[1] - diffs[0]) / 3) < 1e-7 * recursion
+    assert abs(diffs[1]) < 2e-4 * recursion
+
+
+def test_gauss_markov_slope_is_3_6():
+    """dM2/dt -> G(0) + 2G(f0) with the two-sided G (3.6)."""
+    s2, tau_c, f0 = 0.2, 0.3, 2.0
+    times = np.linspace(0, 40.0, 40001)
+    m2 = mom.m2_gauss_markov_planar(s2, tau_c, times, f0 * times)
+    slope = (m2[-1] - m2[-1001]) / (times[-1] - times[-1001])
+    expect = mom.m2_slope_stationary(mom.gauss_markov_spectrum(s2, tau_c), f0)
+    assert slope == pytest.approx(expect, rel=1e-6)
+
+
+def test_stationary_3_5_with_corrected_q():
+    """M2 = 2(Bt - C + Q(t)), Q(t) = int_t^inf (tau - t) W, against the recursion (static)."""
+    s2, tau_c = 0.2, 0.3
+    times = np.linspace(0, 1.0, 20001)
+    recursion = mom.m2_gauss_markov_planar(s2, tau_c, times, 0 * times)[-1]
+    w = lambda tau: 3 * s2 * np.exp(-tau / tau_c)         # noqa: E731  W = (1 + 2 cos 0) R
+    assert mom.m2_stationary(w, 1.0, 20.0) == pytest.approx(recursion, rel=1e-7)
+
+
+def test_stationary_3_8_and_4_5_as_printed():
+    k, period, mean_f2, t = 0.1, 0.01, 25.0, 3.0
+    assert mom.m2_angle_stationary_paper(k, period, mean_f2, t) == pytest.approx(
+        2 * k * period ** 2 * mean_f2 * t)
+    assert mom.m2_angle_stationary_verified(k, period, mean_f2, t) == pytest.approx(
+        6 * k * period + 2 * k * period ** 2 * mean_f2 * t)
+    b, c, q = 1.0, 0.5, 0.1
+    assert mom.m4_angle_stationary_paper(k, period, mean_f2, t, b, c, q) == pytest.approx(
+        k * k * period / 6 * ((36 - 10 * period ** 2 * mean_f2 - period ** 3 * b) * t
+                              + period ** 3 * (c - q)))
+
+
+def test_paper_4_4_coefficients_as_printed():
+    k, period, t, i2 = 0.2, 0.02, 3.0, 50.0
+    expect = 6 * k * k * period * t - 5 / 3 * k * k * period ** 3 * i2 \
+        - k * k * period ** 4 * i2 ** 2 / 12
+    assert mom.m4_angle_paper(k, period, t, i2) == pytest.approx(expect)
+    assert mom.m2_angle_paper(k, period, i2) == pytest.approx(2 * k * period ** 2 * i2)
+    assert math.isclose(mom.m4_white(k, t), -(k * t) ** 2 / 4)
