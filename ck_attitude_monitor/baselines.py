@@ -20,7 +20,7 @@ def first_order(stamps_ns: np.ndarray, rates: np.ndarray, q0) -> np.ndarray:
 
 
 def trapezoid_coning(stamps_ns: np.ndarray, rates: np.ndarray, q0) -> np.ndarray:
-    """``theta = h/2 (w_k + w_{k+1}) + h^2/12 w_k x w_{k+1}``, exact exponential; final attitude."""
+    """Integrate ``theta = h/2 (w_k + w_k+1) + h^2/12 w_k x w_k+1``; return the final attitude."""
     h = (np.diff(stamps_ns) / NS_PER_S)[:, None]
     theta = 0.5 * h * (rates[:-1] + rates[1:]) + h * h / 12.0 * np.cross(rates[:-1], rates[1:])
     q = np.asarray(q0, dtype=float)

@@ -13,7 +13,7 @@ from typing import Optional, Sequence
 from .core.conventions import RAD_TO_DEG
 from .core.errors import ParameterError
 from .core.noise_models import AngleReadoutNoise, Formula, WhiteRateNoise
-from .core.predict import REPORT_PROBABILITIES, predict
+from .core.predict import predict, REPORT_PROBABILITIES
 
 
 def _add_predict(sub: argparse._SubParsersAction) -> None:
@@ -107,8 +107,9 @@ def _predict_table(r: dict) -> str:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    """The ``ck-attitude`` parser with all subcommands."""
-    parser = argparse.ArgumentParser(prog='ck-attitude', description=__doc__.strip().split('\n')[0])
+    """Build the ``ck-attitude`` parser with all subcommands."""
+    parser = argparse.ArgumentParser(prog='ck-attitude',
+                                     description=__doc__.strip().split('\n')[0])
     sub = parser.add_subparsers(dest='command', required=True)
     _add_predict(sub)
     for extra in _EXTRA_COMMANDS:

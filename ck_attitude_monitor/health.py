@@ -27,7 +27,7 @@ class Snapshot:
 
 def level_and_message(snap: Snapshot, warn_deg: float, error_deg: float,
                       stale_timeout: float) -> tuple:
-    """The diagnostics level and a one-line message (highest applicable level wins)."""
+    """Return the diagnostics level and a one-line message (highest applicable level wins)."""
     pred = snap.prediction
     since = snap.seconds_since_valid_input
     if since is None:

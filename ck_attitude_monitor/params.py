@@ -8,7 +8,7 @@ declares its parameters from this table; the estimator takes the subset it knows
 from dataclasses import dataclass
 from typing import Optional, Sequence
 
-from .core.estimator import GAP_POLICIES, NOISE_MODELS, EstimatorConfig
+from .core.estimator import EstimatorConfig, GAP_POLICIES, NOISE_MODELS
 
 _DEFAULTS = EstimatorConfig()
 
@@ -18,7 +18,7 @@ class Param:
     """One parameter: type is float, int, bool or str; ranges are inclusive."""
 
     name: str
-    type: type
+    type: type  # noqa: A003 (the natural name in a parameter table)
     default: object
     unit: str
     description: str
@@ -36,15 +36,17 @@ class Param:
         if self.type is float and value != value:
             return f'{self.name} must not be NaN'
         if self.low is not None and value < self.low:
-            return f'{self.name} must be >= {self.low} {self.unit}, got {value!r}'.replace('  ', ' ')
+            return f'{self.name} must be >= {self.low}{_unit(self.unit)}, got {value!r}'
         if self.high is not None and value > self.high:
-            return f'{self.name} must be <= {self.high} {self.unit}, got {value!r}'.replace('  ', ' ')
+            return f'{self.name} must be <= {self.high}{_unit(self.unit)}, got {value!r}'
         if self.choices is not None and value not in self.choices:
             return f'{self.name} must be one of {tuple(self.choices)}, got {value!r}'
         return None
 
 
-_INF = float('inf')
+def _unit(unit: str) -> str:
+    return f' {unit}' if unit else ''
+
 
 PARAMETERS = (
     Param('noise_model', str, _DEFAULTS.noise_model, '',
@@ -112,7 +114,7 @@ def validate(values: dict) -> Optional[str]:
 
 
 def estimator_config(values: dict) -> EstimatorConfig:
-    """The estimator's config from parameter values (raises ParameterError if invalid)."""
+    """Build the estimator's config from parameter values (ParameterError if invalid)."""
     merged = {**defaults(), **values}
     fields = EstimatorConfig.__dataclass_fields__
     return EstimatorConfig(**{k: (float(v) if fields[k].type == 'float' else v)

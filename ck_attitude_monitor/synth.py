@@ -10,8 +10,8 @@ rate and the apparent rotation ``theta(t) = int_0^t omega_body dt`` that an inte
   over the stamps: interval-average rates, the sensor of model (2.2).
 """
 
-import math
 from dataclasses import dataclass, field
+import math
 
 import numpy as np
 
@@ -25,11 +25,11 @@ class Motion:
     name = ''
 
     def attitude(self, t: np.ndarray) -> np.ndarray:
-        """True ROS orientation ``(N, 4)``."""
+        """Return the true ROS orientation ``(N, 4)``."""
         raise NotImplementedError
 
     def rate(self, t: np.ndarray) -> np.ndarray:
-        """True body rate ``(N, 3)``, rad/s."""
+        """Return the true body rate ``(N, 3)``, rad/s."""
         raise NotImplementedError
 
     def apparent_angle(self, t: np.ndarray) -> np.ndarray:
@@ -38,7 +38,7 @@ class Motion:
 
     def describe(self) -> dict:
         """Parameters for bag metadata."""
-        return {'motion': self.name, **{k: v for k, v in vars(self).items()}}
+        return {'motion': self.name, **dict(vars(self))}
 
 
 @dataclass
@@ -69,8 +69,8 @@ class PlanarMotion(Motion):
             out = out + a / nu * (np.sin(nu * t + p) - math.sin(p))
         return out
 
-    def f(self, t: np.ndarray) -> np.ndarray:
-        """f(t) (1.7)."""
+    def planar_rate(self, t: np.ndarray) -> np.ndarray:
+        """Return the planar rate of (1.7) at the times t."""
         t = np.asarray(t, dtype=float)
         out = np.full(t.shape, float(self.f0))
         for a, nu, p in zip(self.amplitudes, self.frequencies, self.phases):
@@ -83,7 +83,7 @@ class PlanarMotion(Motion):
         return np.column_stack([np.cos(half), np.sin(half)[:, None] * s[None, :]])
 
     def rate(self, t):
-        return self.f(t)[:, None] * np.asarray(self.axis)[None, :]
+        return self.planar_rate(t)[:, None] * np.asarray(self.axis)[None, :]
 
     def apparent_angle(self, t):
         return self.angle(t)[:, None] * np.asarray(self.axis)[None, :]
@@ -91,7 +91,7 @@ class PlanarMotion(Motion):
 
 def random_planar(rng: np.random.Generator, f_mean: float, f_std: float,
                   n_harmonics: int = 8, band: float = 6.0) -> PlanarMotion:
-    """Stationary random planar motion: harmonics with random phases, ``<f^2> = f_mean^2 + f_std^2``."""
+    """Stationary random planar motion: random harmonics, ``<f^2> = f_mean^2 + f_std^2``."""
     amps = np.full(n_harmonics, f_std * math.sqrt(2.0 / n_harmonics))
     freqs = rng.uniform(0.2, band, n_harmonics)
     phases = rng.uniform(0.0, 2.0 * math.pi, n_harmonics)
@@ -102,7 +102,9 @@ def random_planar(rng: np.random.Generator, f_mean: float, f_std: float,
 @dataclass
 class ConingMotion(Motion):
     """
-    Classical coning (PSINS form): ``q(t) = [cos(a/2), 0, sin(a/2) cos Wt, sin(a/2) sin Wt]``,
+    Classical coning motion (PSINS form, scalar-first Hamilton).
+
+    ``q(t) = [cos(a/2), 0, sin(a/2) cos Wt, sin(a/2) sin Wt]``,
     ``omega = [-2W sin^2(a/2), -W sin a sin Wt, W sin a cos Wt]``.
     """
 
@@ -165,8 +167,10 @@ def rate_white_samples(motion: Motion, stamps: np.ndarray, k: float,
 def angle_readout_samples(motion: Motion, stamps: np.ndarray, k: float, period: float,
                           rng: np.random.Generator) -> np.ndarray:
     """
-    Interval-average rates from noisy angle readings: ``(theta_k + n_k - theta_{k-1} - n_{k-1})
-    / (t_k - t_{k-1})``, ``sigma_n^2 = K T``. Sample 0 (no previous reading) gets the true rate.
+    Return interval-average rates from noisy angle readings.
+
+    ``(theta_k + n_k - theta_{k-1} - n_{k-1}) / (t_k - t_{k-1})``, ``sigma_n^2 = K T``.
+    Sample 0 (no previous reading) gets the true rate.
     """
     t = (stamps - stamps[0]) / NS_PER_S
     readings = motion.apparent_angle(t) + rng.normal(0.0, math.sqrt(k * period), (len(t), 3))
@@ -179,8 +183,10 @@ def angle_readout_samples(motion: Motion, stamps: np.ndarray, k: float, period: 
 def mc_white_error_phi(k: float, duration: float, steps: int, realizations: int,
                        rng: np.random.Generator, rate: float = 0.0) -> np.ndarray:
     """
-    Monte Carlo of (2.1): per-step exact exponentials of ``(omega + xi) h`` against the truth,
-    planar motion at ``rate`` about z; returns the SU(2) error angle phi of each realisation.
+    Run a Monte Carlo of (2.1); return the SU(2) error angle phi of each realisation.
+
+    Per-step exact exponentials of ``(omega + xi) h`` against the truth, planar motion at
+    ``rate`` about z.
     """
     h = duration / steps
     truth_step = exp_rotvec(np.array([0.0, 0.0, rate * h]))
@@ -196,8 +202,9 @@ def mc_white_error_phi(k: float, duration: float, steps: int, realizations: int,
 def mc_readout_error_phi(k: float, period: float, steps: int, realizations: int,
                          rng: np.random.Generator, rate: float = 0.0) -> np.ndarray:
     """
-    Monte Carlo of (2.2) for the sampled sensor: increments ``f T z + n_k - n_{k-1}``
-    (``sigma_n^2 = K T``), exact per-step exponentials; returns phi of each realisation.
+    Run a Monte Carlo of (2.2) for the sampled sensor; return phi of each realisation.
+
+    Increments ``f T z + n_k - n_{k-1}`` (``sigma_n^2 = K T``), exact per-step exponentials.
     """
     sigma = math.sqrt(k * period)
     prev = rng.normal(0.0, sigma, (realizations, 3))

@@ -4,7 +4,7 @@
   ros__parameters:
     noise_model: 'rate_white'  # rate_white: white rate noise (2.1), point-rate samples
     gyro_noise_density: 0.0002  # [rad/s/sqrt(Hz)] rate_white: noise density N (Kalibr gyroscope_noise_density)
-    angle_noise_stddev: 1e-05  # [rad] angle_white: per-reading angle noise sigma_n
+    angle_noise_stddev: 1.0e-05  # [rad] angle_white: per-reading angle noise sigma_n
     differentiation_time: 0.0  # [s] angle_white: differentiation time T
     formula: 'verified'  # verified: the sampled-sensor forms of PAPER.md
     order: 4  # series order of <phi^2>: 2 (M2) or 4 (M2 + M4)

@@ -2,9 +2,9 @@
 
 import itertools
 import os
+from pathlib import Path
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -20,24 +20,24 @@ _DOMAIN_IDS = itertools.count(100 + (os.getpid() % 50) * 2)
 
 @pytest.fixture
 def rng():
-    """A seeded generator (seed fixed per test for reproducibility)."""
+    """Return a seeded generator (seed fixed for reproducibility)."""
     return np.random.default_rng(20261213)
 
 
 def next_domain_id() -> int:
-    """A ROS_DOMAIN_ID not used by another test of this session (0..232 are valid)."""
+    """Return a ROS_DOMAIN_ID not used by another test of this session."""
     return 1 + next(_DOMAIN_IDS) % 200
 
 
 @pytest.fixture
 def domain_id():
-    """A unique ROS_DOMAIN_ID for this test."""
+    """Return a unique ROS_DOMAIN_ID for this test."""
     return next_domain_id()
 
 
 @pytest.fixture
 def ros_context(domain_id):
-    """A private, initialised rclpy Context on a unique domain; shut down afterwards."""
+    """Yield a private, initialised rclpy Context on a unique domain."""
     import rclpy
     ctx = rclpy.context.Context()
     rclpy.init(context=ctx, domain_id=domain_id)

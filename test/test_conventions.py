@@ -2,14 +2,13 @@
 
 import math
 
+from ck_attitude_monitor.core import conventions as cv
+from ck_attitude_monitor.core.integrator import integrate, RateSemantics
+from ck_attitude_monitor.core.su2 import (error_operator, exp_rotvec, physical_angle, quat_conj,
+                                          quat_mul, rotate, su2_angle)
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
-
-from ck_attitude_monitor.core import conventions as cv
-from ck_attitude_monitor.core.integrator import RateSemantics, integrate
-from ck_attitude_monitor.core.su2 import (error_operator, exp_rotvec, physical_angle, quat_conj,
-                                          quat_mul, rotate, su2_angle)
 
 
 def random_unit_quats(rng, n):
@@ -103,7 +102,7 @@ def test_ros_field_order_round_trip():
 
 
 def test_angles_phi_and_psi():
-    """phi in [0, 2 pi] distinguishes q from -q (SU(2)); psi is the physical angle."""
+    """Check that phi in [0, 2 pi] distinguishes q from -q (SU(2)); psi is the physical angle."""
     q = exp_rotvec(np.array([0.0, 0.0, 1.0]))
     assert su2_angle(q) == pytest.approx(1.0)
     assert su2_angle(-q) == pytest.approx(2 * math.pi - 1.0)
@@ -114,7 +113,7 @@ def test_angles_phi_and_psi():
 
 
 def test_error_operator_is_u_plus_u_prime(rng):
-    """v = u^+ u' as quaternion; its angle is 2 arccos(Tr v / 2) (1.10)."""
+    """Check v = u^+ u' as quaternion; its angle is 2 arccos(Tr v / 2) (1.10)."""
     a, b = random_unit_quats(rng, 2)
     v = error_operator(a, b)
     u, u_prime = cv.quat_to_su2(a), cv.quat_to_su2(b)

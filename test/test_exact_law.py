@@ -2,12 +2,11 @@
 
 import math
 
-import numpy as np
-import pytest
-
 from ck_attitude_monitor.core import exact_law as law
 from ck_attitude_monitor.core.errors import ParameterError
 from ck_attitude_monitor.core.noise_models import WHITE_VALID_KT_ORDER2, WHITE_VALID_KT_ORDER4
+import numpy as np
+import pytest
 
 
 @pytest.mark.parametrize('kt', [1e-4, 0.01, 0.3, 0.8, 1.0, 5.0, 40.0])
@@ -66,6 +65,7 @@ def test_validity_constants_follow_from_the_exact_law():
     assert rel_err(WHITE_VALID_KT_ORDER4, 4) <= 0.01 < rel_err(WHITE_VALID_KT_ORDER4 + 0.1, 4)
     assert rel_err(WHITE_VALID_KT_ORDER2, 2) <= 0.01 < rel_err(WHITE_VALID_KT_ORDER2 + 0.003, 2)
     # psi^2 departs much earlier: within 1 % only up to Kt ~ 0.9 (PAPER.md, rounded)
+
     def rel_err_psi(kt):
         return abs((3 * kt - 0.25 * kt * kt) / law.mean_psi2(kt) - 1)
     assert rel_err_psi(0.89) <= 0.01 < rel_err_psi(0.91)
@@ -102,7 +102,8 @@ def ks_statistic(samples, cdf):
 
 @pytest.mark.parametrize('kt', [1.0, 2.0, 5.0])
 def test_quantiles_against_monte_carlo_ks(kt, rng):
-    """Kolmogorov-Smirnov of MC phi and psi against the exact CDFs.
+    """
+    Kolmogorov-Smirnov of MC phi and psi against the exact CDFs.
 
     Critical value 1.63/sqrt(n) (false alarm 1 %); the step bias of the discrete walk is
     O(Kt * Kh / 32) in the characters, far below it at 400 steps.

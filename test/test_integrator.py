@@ -2,14 +2,13 @@
 
 import math
 
-import numpy as np
-import pytest
-
 from ck_attitude_monitor import baselines
 from ck_attitude_monitor.core.errors import InputError
-from ck_attitude_monitor.core.integrator import AttitudeIntegrator, RateSemantics, integrate
+from ck_attitude_monitor.core.integrator import AttitudeIntegrator, integrate, RateSemantics
 from ck_attitude_monitor.core.su2 import error_operator, su2_angle
 from ck_attitude_monitor.synth import ConingMotion, Stamps
+import numpy as np
+import pytest
 
 CONING = ConingMotion(math.radians(10.0), 2 * math.pi * 2.0)
 

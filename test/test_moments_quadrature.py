@@ -2,11 +2,10 @@
 
 import math
 
-import numpy as np
-import pytest
-
 from ck_attitude_monitor.core import moments as mom
 from ck_attitude_monitor.core import quadrature as quad
+import numpy as np
+import pytest
 
 
 def planar_grid(n, duration):

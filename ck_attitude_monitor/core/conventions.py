@@ -81,7 +81,7 @@ def su2_to_quat(u: np.ndarray) -> np.ndarray:
 
 
 def quat_from_ros(x: float, y: float, z: float, w: float) -> np.ndarray:
-    """Internal ``[w, x, y, z]`` from a geometry_msgs/Quaternion's fields."""
+    """Return internal ``[w, x, y, z]`` from a geometry_msgs/Quaternion's fields."""
     return np.array([w, x, y, z], dtype=float)
 
 

@@ -24,9 +24,9 @@ Rules (documented in the README):
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field, replace
 import enum
 import math
-from dataclasses import dataclass, field, replace
 from typing import Optional
 
 import numpy as np
@@ -34,9 +34,9 @@ import numpy as np
 from .conventions import NS_PER_S, RAD_TO_DEG
 from .errors import ParameterError
 from .integrator import AttitudeIntegrator
-from .noise_models import (AngleReadoutNoise, Formula, Moments, MotionSummary, NoiseModel,
-                           WhiteRateNoise, check_order, check_value, psi_quantile,
-                           psi_quantile_array)
+from .noise_models import (AngleReadoutNoise, check_order, check_value, Formula, Moments,
+                           MotionSummary, NoiseModel, psi_quantile, psi_quantile_array,
+                           WhiteRateNoise)
 
 NOISE_MODELS = ('rate_white', 'angle_white')
 GAP_POLICIES = ('invalidate', 'reset')
@@ -90,7 +90,7 @@ class EstimatorConfig:
         check_value('backward_jump_reset', self.backward_jump_reset)
 
     def build_model(self, sample_period: float) -> NoiseModel:
-        """The noise model; for ``angle_white`` T = differentiation_time or the sample period."""
+        """Build the noise model (angle_white: T = differentiation_time or the sample period)."""
         if self.noise_model == 'rate_white':
             return WhiteRateNoise.from_noise_density(self.gyro_noise_density)
         period = self.differentiation_time or sample_period
@@ -99,7 +99,7 @@ class EstimatorConfig:
         return AngleReadoutNoise.from_readout(self.angle_noise_stddev, period)
 
     def noise_key(self) -> tuple:
-        """The settings whose change starts a new noise segment."""
+        """Return the settings whose change starts a new noise segment."""
         return (self.noise_model, self.gyro_noise_density, self.angle_noise_stddev,
                 self.differentiation_time, self.formula)
 
@@ -127,7 +127,7 @@ class Prediction:
 
     @property
     def bound_deg(self) -> float:
-        """The bound in degrees."""
+        """Return the bound in degrees."""
         return self.bound_rad * RAD_TO_DEG
 
 
@@ -204,7 +204,7 @@ class AttitudeEstimator:
 
     def reset(self, reason: str = 'requested',
               initial_attitude: Optional[tuple] = None) -> str:
-        """Attitude back to ``initial_attitude`` (identity), moments to zero; say what was reset."""
+        """Set the attitude to ``initial_attitude``, the moments to zero; say what was reset."""
         if initial_attitude is not None:
             self._initial = tuple(initial_attitude)
         n = self._accepted_since_reset
@@ -258,7 +258,7 @@ class AttitudeEstimator:
     # -- the sample path ---------------------------------------------------------------
     def classify(self, stamp_ns: int, wx: float, wy: float, wz: float,
                  has_gyro: bool = True) -> Optional[Reject]:
-        """The reason to reject a sample, or None (no state change)."""
+        """Return the reason to reject a sample, or None (no state change)."""
         if not has_gyro:
             return Reject.NO_GYRO_DATA
         if not (math.isfinite(wx) and math.isfinite(wy) and math.isfinite(wz)):
@@ -497,7 +497,7 @@ class AttitudeEstimator:
         return mom, seg_kt, cov, model, motion
 
     def prediction(self) -> Prediction:
-        """The predicted error now (moments, bound, validity, covariance)."""
+        """Predict the error now (moments, bound, validity, covariance)."""
         cfg = self.config
         seg_mom, seg_kt, seg_cov, model, motion = self._segment_prediction(cfg)
         mom = Moments(self._offset_m2 + seg_mom.m2, self._offset_m4 + seg_mom.m4, cfg.order)
@@ -522,8 +522,9 @@ def _rotate(q: tuple, x: float, y: float, z: float) -> tuple:
             z + w * tz + a * ty - b * tx)
 
 
-def config_from_mapping(values: dict, base: EstimatorConfig = EstimatorConfig()) -> EstimatorConfig:
-    """A validated config from a mapping of parameter names (unknown names are ignored)."""
+def config_from_mapping(values: dict,
+                        base: EstimatorConfig = EstimatorConfig()) -> EstimatorConfig:
+    """Build a validated config from a mapping of parameter names (others ignored)."""
     known = {k: v for k, v in values.items() if k in EstimatorConfig.__dataclass_fields__}
     return replace(base, **known)
 

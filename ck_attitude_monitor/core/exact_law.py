@@ -12,8 +12,8 @@ dual, ``p = (1/pi) sin x e^s sqrt(pi/s)/2 sum_k (x - 2 pi k)/(2s) exp(-(x - 2 pi
 The physical angle is ``psi = min(phi, 2 pi - phi)``.
 """
 
-import math
 from functools import lru_cache
+import math
 
 import numpy as np
 
@@ -154,14 +154,14 @@ def _maxwell_guess(p: float, kt: float) -> float:
 
 
 def quantile_phi(p: float, kt: float) -> float:
-    """The p-quantile of the SU(2) angle phi (rad), solving :func:`cdf_phi` = p."""
+    """Return the p-quantile of the SU(2) angle phi (rad), solving :func:`cdf_phi` = p."""
     p, kt = _check_p(p), _check_kt(kt)
     return _solve(lambda x: cdf_phi(x, kt), lambda x: float(density_phi(x, kt)), p,
                   _maxwell_guess(p, kt), _scale(kt))
 
 
 def quantile_psi(p: float, kt: float) -> float:
-    """The p-quantile of the physical angle psi (rad), solving :func:`cdf_psi` = p."""
+    """Return the p-quantile of the physical angle psi (rad), solving :func:`cdf_psi` = p."""
     p, kt = _check_p(p), _check_kt(kt)
 
     def pdf(x):

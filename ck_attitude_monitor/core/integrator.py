@@ -25,9 +25,9 @@ estimator rejects the others before they get here). Batch and streaming give the
 to float rounding; the attitude is renormalised every step (streaming) or every block (batch).
 """
 
+from collections import deque
 import enum
 import math
-from collections import deque
 from typing import Sequence
 
 import numpy as np
@@ -138,7 +138,7 @@ class AttitudeIntegrator:
 
     @property
     def count(self) -> int:
-        """Number of samples integrated since the last reset."""
+        """Return the number of samples integrated since the last reset."""
         return self._count
 
     @property

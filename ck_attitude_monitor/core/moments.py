@@ -37,7 +37,7 @@ def m4_angle_paper(k: float, period: float, t: float, i2: float) -> float:
 
 def m2_angle_verified(k: float, period: float, i2: float) -> float:
     """
-    Verified M2 of the sampled angle-readout sensor: ``6 K T + 2 K T^2 int |omega|^2 dt``.
+    Return the verified M2 of the sampled angle readout: ``6KT + 2KT^2 int |omega|^2 dt``.
 
     (3.7b) plus the two end-point readout errors (PAPER.md, model 2.2).
     """
@@ -46,7 +46,7 @@ def m2_angle_verified(k: float, period: float, i2: float) -> float:
 
 def m4_angle_verified(k: float, period: float, t: float, i2: float, rot_angle: float) -> float:
     """
-    Verified M4 of the sampled angle-readout sensor, planar motion, leading order in fT.
+    Return the verified M4 of the sampled angle readout (planar, leading order in fT).
 
     ``4/9 K^2T^2F^2 + 3/2 K^2Tt - 23/4 K^2T^3 I2 - 1/12 K^2T^4 I2^2 - 9/2 K^2T^2`` (PAPER.md;
     replaces (4.4)). The first term is the square of the mean drift ``-2/3 K T F``.
@@ -82,8 +82,10 @@ def m4_angle_stationary_paper(k: float, period: float, mean_f2: float, t: float,
 def stationary_bcq(w: Callable[[np.ndarray], np.ndarray], t: float,
                    tau_max: float, n: int = 200_001) -> tuple:
     """
-    (3.5) with the corrected limit: ``B = int_0^inf W``, ``C = int_0^inf tau W``,
-    ``Q(t) = int_t^inf (tau - t) W`` by the trapezoid rule on ``[0, tau_max]``.
+    Evaluate B, C, Q of (3.5) with the corrected limit, by the trapezoid rule.
+
+    ``B = int_0^inf W``, ``C = int_0^inf tau W``, ``Q(t) = int_t^inf (tau - t) W`` on
+    ``[0, tau_max]``.
     """
     tau = np.linspace(0.0, tau_max, n)
     wv = np.asarray(w(tau), dtype=float)
@@ -106,7 +108,7 @@ def m2_slope_stationary(spectral_density: Callable[[float], float], f0: float) -
 
 
 def gauss_markov_spectrum(sigma2: float, tau_c: float) -> Callable[[float], float]:
-    """Two-sided ``G(nu) = 2 sigma^2 tau_c / (1 + nu^2 tau_c^2)`` of ``R = sigma^2 e^{-|tau|/tau_c}``."""
+    """Two-sided ``G(nu) = 2 sigma^2 tau_c / (1 + nu^2 tau_c^2)`` of a Gauss-Markov R."""
     return lambda nu: 2.0 * sigma2 * tau_c / (1.0 + (nu * tau_c) ** 2)
 
 

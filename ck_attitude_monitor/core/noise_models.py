@@ -9,9 +9,9 @@ interface; a new model (Gauss-Markov, rate random walk) is a new subclass.
 """
 
 import abc
+from dataclasses import dataclass, field
 import enum
 import math
-from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -94,7 +94,7 @@ class Moments:
 
 
 def check_order(order: int) -> int:
-    """The series order: 2 or 4."""
+    """Check the series order: 2 or 4."""
     if order not in (2, 4):
         raise ParameterError(f'order must be 2 or 4, got {order!r}')
     return int(order)
@@ -122,7 +122,7 @@ class NoiseModel(abc.ABC):
 
     @abc.abstractmethod
     def validity(self, motion: MotionSummary, mom: Moments) -> tuple:
-        """``(valid, reason)`` of the series (section 5)."""
+        """Return ``(valid, reason)`` of the series (section 5)."""
 
     def rate_noise_power(self, sample_period):
         """``E|noise|^2`` (rad^2/s^2) of one measured rate sample, summed over the axes."""
@@ -226,7 +226,7 @@ class AngleReadoutNoise(NoiseModel):
         return 6.0 * self.k / self.period + 0.0 * np.asarray(sample_period)
 
     def moments(self, motion: MotionSummary, formula: Formula, order: int) -> Moments:
-        """Verified forms (default) or (3.7b) and (4.4) as printed."""
+        """Use the verified forms (default) or (3.7b) and (4.4) as printed."""
         k, period, t, i2 = self.k, self.period, motion.elapsed, motion.i2
         if Formula(formula) is Formula.PAPER:
             return Moments(moments.m2_angle_paper(k, period, i2),
@@ -259,7 +259,7 @@ class AngleReadoutNoise(NoiseModel):
 
 def psi_quantile(p: float, phi2: float, kt_exact) -> tuple:
     """
-    The p-quantile of the physical error angle (rad) and the name of the law used.
+    Return the p-quantile of the physical error angle (rad) and the name of the law used.
 
     :param kt_exact: ``int K dt`` when the exact white-noise law applies, else None: then the
         Maxwell (isotropic Gaussian) approximation ``sqrt(<phi^2>/3) chi_3`` is used.

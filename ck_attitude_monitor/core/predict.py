@@ -5,7 +5,7 @@ import math
 import numpy as np
 
 from . import exact_law
-from .noise_models import Formula, MotionSummary, NoiseModel, check_order, check_value
+from .noise_models import check_order, check_value, Formula, MotionSummary, NoiseModel
 
 #: Probabilities of the reported quantiles (JSON keys are ``str(p)``).
 REPORT_PROBABILITIES = (0.5, 0.95, 0.99, 0.999)

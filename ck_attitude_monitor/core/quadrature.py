@@ -52,8 +52,8 @@ def m2_grid_planar(widths: np.ndarray, cov: np.ndarray, rot_angle: np.ndarray) -
     """(3.4) for planar motion: ``sum_ij w_i w_j C_ij (1 + 2 cos(F_i - F_j))``."""
     w = np.asarray(widths, dtype=float)
     f = np.asarray(rot_angle, dtype=float)
-    return float(np.sum(w[:, None] * w[None, :] * cov * (1.0 + 2.0 * np.cos(f[:, None]
-                                                                              - f[None, :]))))
+    rel = 1.0 + 2.0 * np.cos(f[:, None] - f[None, :])
+    return float(np.sum(w[:, None] * w[None, :] * cov * rel))
 
 
 def m4_grid_planar(widths: np.ndarray, cov: np.ndarray, rot_angle: np.ndarray) -> float:

@@ -26,7 +26,7 @@ def quat_mul_c(aw, ax, ay, az, bw, bx, by, bz):
 
 def exp_rotvec_c(tx, ty, tz, xp=math):
     """
-    Unit quaternion of the rotation vector ``theta`` (rad): ``[cos(|t|/2), sin(|t|/2) t/|t|]``.
+    Return the unit quaternion of a rotation vector: ``[cos(|t|/2), sin(|t|/2) t/|t|]``.
 
     Uses the Taylor branch of ``sin(|t|/2)/|t|`` below :data:`SMALL_ANGLE`.
 
@@ -87,7 +87,7 @@ def rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
 
 def su2_angle(q: np.ndarray) -> np.ndarray:
     """
-    The paper's error angle (1.10), ``phi = 2 arccos(Tr v / 2)`` in ``[0, 2 pi]``.
+    Return the paper's error angle (1.10), ``phi = 2 arccos(Tr v / 2)`` in ``[0, 2 pi]``.
 
     Computed as ``2 atan2(|vector part|, scalar part)``; the sign of q matters (SU(2)).
     """
@@ -103,7 +103,7 @@ def physical_angle(phi: np.ndarray) -> np.ndarray:
 
 def error_operator(q_true: np.ndarray, q_est: np.ndarray) -> np.ndarray:
     """
-    The paper's ``v = u^+ u'`` as a quaternion, for true and estimated ROS orientations.
+    Return the paper's ``v = u^+ u'`` as a quaternion, for true and estimated attitudes.
 
     In the convention of :func:`.conventions.quat_to_su2`, ``u' = u v`` gives
     ``q_est = v (x) q_true``: v is the error applied in the world frame,

@@ -21,7 +21,7 @@ def diagnostic_status(snap: health.Snapshot, values: dict, hardware_id: str,
 
 def diagnostic_array(snap: health.Snapshot, values: dict, hardware_id: str, stamp,
                      internal_errors: int = 0) -> DiagnosticArray:
-    """The /diagnostics message."""
+    """Build the /diagnostics message."""
     arr = DiagnosticArray()
     arr.header.stamp = stamp
     arr.status = [diagnostic_status(snap, values, hardware_id, internal_errors)]

@@ -10,24 +10,24 @@ import sys
 import time
 from typing import Optional
 
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
+import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from rclpy.qos import QoSProfile, qos_profile_sensor_data
+from rclpy.qos import qos_profile_sensor_data, QoSProfile
 from rclpy.qos_overriding_options import QoSOverridingOptions
 from sensor_msgs.msg import Imu
 from std_msgs.msg import Float64
 from std_srvs.srv import Trigger
 
+from .convert import stamp_to_ns
+from .diagnostics import diagnostic_array
 from .. import params
 from ..core.errors import ParameterError
 from ..core.estimator import AttitudeEstimator, EstimatorConfig
 from ..health import Snapshot
-from .convert import stamp_to_ns
-from .diagnostics import diagnostic_array
 
 NODE_NAME = 'attitude_monitor'
 INPUT_TOPIC = 'imu/data_raw'
@@ -57,8 +57,9 @@ class AttitudeMonitor(Node):
 
     def __init__(self, **kwargs) -> None:
         super().__init__(NODE_NAME, **kwargs)
-        self._values = {p.name: self.declare_parameter(p.name, p.default, _descriptor(p)).value
-                        for p in params.PARAMETERS}
+        self._values = {
+            p.name: self.declare_parameter(p.name, p.default, _descriptor(p)).value
+            for p in params.PARAMETERS}
         problem = params.validate(self._values)
         if problem:
             raise ParameterError(f'invalid parameter: {problem}')
@@ -86,8 +87,8 @@ class AttitudeMonitor(Node):
         self._diag_timer = self.create_timer(self._values['diagnostics_period'],
                                              self._publish_diagnostics)
         self.add_on_set_parameters_callback(self._on_set_parameters)
-        self.get_logger().info('started: ' + ', '.join(f'{k}={v!r}'
-                                                          for k, v in self._values.items()))
+        settings = ', '.join(f'{k}={v!r}' for k, v in self._values.items())
+        self.get_logger().info(f'started: {settings}')
 
     # -- input -------------------------------------------------------------------------
     def _on_imu(self, msg: Imu) -> None:
@@ -162,7 +163,7 @@ class AttitudeMonitor(Node):
 
     # -- diagnostics, reset, parameters ------------------------------------------------
     def snapshot(self) -> Snapshot:
-        """The current health snapshot (for diagnostics and tests)."""
+        """Return the health snapshot of this instant (for diagnostics and tests)."""
         since = (None if self._last_valid_input is None
                  else time.monotonic() - self._last_valid_input)
         return Snapshot(self.estimator.prediction(), self.estimator.health,
@@ -213,7 +214,7 @@ class AttitudeMonitor(Node):
 
 
 def make_executor(context=None):
-    """The executor that keeps up: EventsExecutor where available (see README)."""
+    """Create the executor that keeps up: EventsExecutor where available (see README)."""
     try:
         from rclpy.experimental import EventsExecutor
         return EventsExecutor(context=context)
@@ -223,14 +224,14 @@ def make_executor(context=None):
 
 
 def spin(node: Node, executor, context=None) -> None:
-    """Spin with ``spin_once`` timeouts (EventsExecutor.spin() without one never runs callbacks)."""
+    """Run ``spin_once`` with a timeout while ok (a blocking EventsExecutor spin stalls)."""
     executor.add_node(node)
     while rclpy.ok(context=context):
         executor.spin_once(timeout_sec=0.1)
 
 
 def main(args=None) -> int:
-    """``ros2 run ck_attitude_monitor attitude_monitor [--ros-args ...]``."""
+    """Run the node: ``ros2 run ck_attitude_monitor attitude_monitor [--ros-args ...]``."""
     rclpy.init(args=args)
     node = None
     executor = None

@@ -1,0 +1,38 @@
+"""config/attitude_monitor.yaml equals the parameter table; the table validates."""
+
+from pathlib import Path
+
+from ck_attitude_monitor import params
+import pytest
+import yaml
+
+CONFIG = Path(__file__).resolve().parents[1] / 'config' / 'attitude_monitor.yaml'
+
+
+def test_yaml_defaults_equal_the_declarations():
+    values = yaml.safe_load(CONFIG.read_text())['/**']['ros__parameters']
+    assert values == params.defaults()
+    for p in params.PARAMETERS:
+        assert type(values[p.name]) is p.type, p.name
+
+
+def test_every_parameter_has_description_and_unit_where_physical():
+    for p in params.PARAMETERS:
+        assert p.description
+        if p.type is float and p.name not in ('bound_probability',):
+            assert p.unit, p.name
+
+
+@pytest.mark.parametrize('name,value,match', [
+    ('noise_model', 'pink', 'noise_model'), ('order', 3, 'order'),
+    ('gyro_noise_density', -0.1, 'gyro_noise_density'), ('publish_every_n', 0, 'publish_every_n'),
+    ('bound_probability', 'x', 'bound_probability'), ('max_gap', float('nan'), 'max_gap'),
+    ('use_message_covariance', 1, 'use_message_covariance'),
+])
+def test_invalid_values_have_reasons(name, value, match):
+    problem = params.validate({name: value})
+    assert problem and match in problem
+
+
+def test_warn_must_not_exceed_error():
+    assert 'warn_bound_deg' in params.validate({'warn_bound_deg': 30.0, 'error_bound_deg': 10.0})

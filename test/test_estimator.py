@@ -1,0 +1,188 @@
+"""The estimator: rejection rules, batch = streaming, de-biased motion integrals, segments."""
+
+import math
+
+from ck_attitude_monitor.core.errors import ParameterError
+from ck_attitude_monitor.core.estimator import AttitudeEstimator, EstimatorConfig, Reject
+from ck_attitude_monitor.core.noise_models import (AngleReadoutNoise, psi_quantile,
+                                                   WhiteRateNoise)
+from ck_attitude_monitor.synth import angle_readout_samples, PlanarMotion, Stamps
+import numpy as np
+import pytest
+
+MS = 1_000_000
+
+
+def feed(est, stamps, rates):
+    out = []
+    for s, w in zip(stamps, rates):
+        if est.add_sample(int(s), *w) is None:
+            p = est.prediction()
+            out.append([*est.attitude, p.m2, p.m4, p.phi2, p.bound_rad, p.series_valid,
+                        *p.covariance])
+    return np.array(out)
+
+
+def dirty_stream(rng, n=3000):
+    stamps = np.cumsum(rng.integers(4 * MS, 6 * MS, n)).astype(np.int64)
+    rates = rng.normal(0.0, 0.5, (n, 3))
+    rates[100] = np.nan
+    rates[200, 1] = np.inf
+    stamps[300] = 0
+    stamps[400] = stamps[399]
+    stamps[500] = stamps[499] - 1000
+    rates[600] = 100.0
+    stamps[1000:] += 500 * MS            # a gap of 0.5 s
+    stamps[2000:] -= 5000 * MS           # a backward jump of ~5 s: reset
+    return stamps, rates
+
+
+CONFIGS = [EstimatorConfig(),
+           EstimatorConfig(noise_model='angle_white', angle_noise_stddev=1e-3),
+           EstimatorConfig(noise_model='angle_white', differentiation_time=0.005,
+                           formula='paper', gap_policy='reset', order=2)]
+
+
+@pytest.mark.parametrize('config', CONFIGS)
+def test_batch_equals_streaming_on_a_dirty_stream(rng, config):
+    stamps, rates = dirty_stream(rng)
+    stream_est = AttitudeEstimator(config)
+    stream = feed(stream_est, stamps, rates)
+    batch_est = AttitudeEstimator(config)
+    r = batch_est.add_samples(stamps, rates)
+    batch = np.column_stack([r.attitude, r.m2, r.m4, r.phi2, r.bound_rad, r.series_valid,
+                             r.covariance])
+    assert batch.shape == stream.shape
+    np.testing.assert_allclose(batch, stream, rtol=1e-12, atol=1e-15)
+    assert batch_est.health == stream_est.health
+    h = stream_est.health
+    assert h.rejected == {'non_finite': 2, 'rate_limit': 1, 'zero_stamp': 1,
+                          'duplicate_stamp': 1, 'backward_stamp': 1, 'no_gyro_data': 0}
+    assert h.gaps == 1
+    assert h.resets == (2 if config.gap_policy == 'reset' else 1)
+
+
+def test_rejections_are_never_integrated():
+    est = AttitudeEstimator()
+    assert est.add_sample(1 * MS, 0.0, 0.0, 1.0) is None
+    assert est.add_sample(2 * MS, math.nan, 0.0, 0.0) is Reject.NON_FINITE
+    assert est.add_sample(3 * MS, 0.0, 0.0, 1.0, has_gyro=False) is Reject.NO_GYRO_DATA
+    assert est.add_sample(0, 0.0, 0.0, 1.0) is Reject.ZERO_STAMP
+    assert est.add_sample(4 * MS, 99.0, 0.0, 0.0) is Reject.RATE_LIMIT
+    assert est.add_sample(1 * MS, 0.0, 0.0, 1.0) is Reject.DUPLICATE_STAMP
+    assert est.add_sample(1 * MS - 10, 0.0, 0.0, 1.0) is Reject.BACKWARD_STAMP
+    assert est.health.accepted == 1
+    assert est.attitude == (1.0, 0.0, 0.0, 0.0)
+
+
+def test_white_prediction_is_3kt_minus_quarter_k2t2_and_exact_bound():
+    n_density = 0.01
+    est = AttitudeEstimator(EstimatorConfig(gyro_noise_density=n_density))
+    for i in range(1001):
+        est.add_sample(1_000_000_000 + i * 10 * MS, 0.1, 0.2, 0.3)
+    p = est.prediction()
+    kt = n_density ** 2 * 10.0
+    assert p.elapsed == pytest.approx(10.0)
+    assert p.phi2 == pytest.approx(3 * kt - kt * kt / 4, rel=1e-12)
+    from ck_attitude_monitor.core.exact_law import quantile_psi
+    assert p.bound_rad == pytest.approx(quantile_psi(0.99, kt), rel=2e-5)
+    assert p.law == 'exact' and p.series_valid
+    np.testing.assert_allclose(np.reshape(p.covariance, (3, 3)), np.eye(3) * p.phi2 / 3)
+
+
+def test_gap_invalidates_until_reset():
+    est = AttitudeEstimator(EstimatorConfig(max_gap=0.05))
+    for i in range(10):
+        est.add_sample((i + 1) * 10 * MS, 0.0, 0.0, 1.0)
+    before = est.attitude
+    est.add_sample(500 * MS, 0.0, 0.0, 1.0)           # 0.41 s gap: not integrated
+    assert est.attitude == pytest.approx(before)
+    p = est.prediction()
+    assert not p.series_valid and 'unmeasured gap' in p.validity_reason
+    assert p.bound_deg == pytest.approx(180.0)
+    assert est.health.gaps == 1
+    msg = est.reset()
+    assert 'attitude to identity' in msg
+    est.add_sample(600 * MS, 0.0, 0.0, 1.0)
+    assert est.prediction().series_valid
+
+
+def test_noisy_rates_predict_what_clean_rates_predict(rng):
+    """
+    Model (2.2): E|w_meas|^2 = |w|^2 + 6K/T; the bias is removed from int |w|^2 dt.
+
+    The clean prediction is the closed form on the true motion (what the estimator would say
+    if it saw the true rates and knew they were clean); 20 noisy streams must match it.
+    """
+    from ck_attitude_monitor.core.predict import predict
+    k, period = 0.1, 0.01
+    sigma = math.sqrt(k * period)
+    motion = PlanarMotion(10.0)
+    stamps = Stamps(1 / period, 4.0).values
+    config = EstimatorConfig(noise_model='angle_white', angle_noise_stddev=sigma)
+    predictions = []
+    for seed in range(20):
+        noisy = AttitudeEstimator(config)
+        noisy.add_samples(stamps, angle_readout_samples(motion, stamps, k, period,
+                                                        np.random.default_rng(seed)))
+        predictions.append(noisy.prediction().phi2)
+    expect = predict(AngleReadoutNoise.from_readout(sigma, period), 4.0, 10.0)['phi2']
+    mean = np.mean(predictions)
+    se = np.std(predictions, ddof=1) / math.sqrt(len(predictions))
+    assert abs(mean - expect) <= 4 * se + 1e-9
+    biased = expect + 12 * k * k * period * 4.0             # what the bias would add to M2
+    assert abs(mean - biased) > 10 * se
+    assert expect == pytest.approx(0.015282, rel=1e-3)
+
+
+def test_runtime_noise_change_starts_a_segment():
+    est = AttitudeEstimator(EstimatorConfig(gyro_noise_density=0.01))
+    for i in range(101):
+        est.add_sample(1_000_000_000 + i * 10 * MS, 0.0, 0.0, 0.5)
+    first = est.prediction().m2
+    est.set_config(EstimatorConfig(gyro_noise_density=0.02))
+    attitude = est.attitude
+    for i in range(101, 201):
+        est.add_sample(1_000_000_000 + i * 10 * MS, 0.0, 0.0, 0.5)
+    m2 = est.prediction().m2
+    assert first == pytest.approx(3 * 1e-4 * 1.0)
+    assert m2 == pytest.approx(first + 3 * 4e-4 * 1.0)   # M2 adds exactly
+    assert est.health.resets == 0 and attitude != est.attitude
+    est.set_config(EstimatorConfig(noise_model='angle_white'))
+    assert est.health.resets == 1                          # a semantics change resets
+
+
+@pytest.mark.parametrize('field,value,match', [
+    ('noise_model', 'pink', 'noise_model'), ('formula', 'x', 'formula'),
+    ('order', 3, 'order'), ('gyro_noise_density', -1.0, 'gyro_noise_density'),
+    ('angle_noise_stddev', math.nan, 'angle_noise_stddev'),
+    ('bound_probability', 1.0, 'bound_probability'), ('max_gap', 0.0, 'max_gap'),
+    ('max_rate', math.inf, 'max_rate'), ('gap_policy', 'ignore', 'gap_policy'),
+])
+def test_config_rejects_bad_values_by_name(field, value, match):
+    with pytest.raises(ParameterError, match=match):
+        EstimatorConfig(**{field: value})
+
+
+def test_noise_model_constructors_and_validation():
+    assert WhiteRateNoise.from_noise_density(0.01).k == pytest.approx(1e-4)
+    assert WhiteRateNoise.from_arw(60.0).k == pytest.approx((math.pi / 180) ** 2)
+    m = AngleReadoutNoise.from_readout(1e-3, 0.01)
+    assert m.k == pytest.approx(1e-4) and m.period == 0.01
+    for bad in (-1.0, math.nan, math.inf, 'x', True):
+        with pytest.raises(ParameterError, match='gyro_noise_density'):
+            WhiteRateNoise.from_noise_density(bad)
+    with pytest.raises(ParameterError, match='differentiation_time'):
+        AngleReadoutNoise.from_readout(1e-3, 0.0)
+    assert psi_quantile(0.99, 0.0, 0.0) == (0.0, 'exact')
+    assert psi_quantile(0.99, 0.3, None)[1] == 'maxwell'
+
+
+def test_angle_model_validity_turns_false_for_fast_motion():
+    config = EstimatorConfig(noise_model='angle_white', angle_noise_stddev=1e-4,
+                             differentiation_time=0.01)
+    est = AttitudeEstimator(config)
+    for i in range(200):
+        est.add_sample(1_000_000_000 + i * 10 * MS, 0.0, 0.0, 30.0)   # fT = 0.3
+    p = est.prediction()
+    assert not p.series_valid and 'f_rms T' in p.validity_reason
