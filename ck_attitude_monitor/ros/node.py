@@ -16,7 +16,7 @@ from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescr
 import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from rclpy.qos import qos_profile_sensor_data, QoSProfile
+from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy)
 from rclpy.qos_overriding_options import QoSOverridingOptions
 from sensor_msgs.msg import Imu
 from std_msgs.msg import Float64
@@ -36,6 +36,18 @@ _NOISE_KEYS = ('noise_model', 'gyro_noise_density', 'angle_noise_stddev',
                'differentiation_time', 'formula', 'order', 'bound_probability', 'max_gap',
                'max_rate', 'backward_jump_reset', 'gap_policy')
 _LOG_THROTTLE_S = 5.0
+
+
+def sensor_data_qos() -> QoSProfile:
+    """
+    Return a fresh SensorDataQoS profile (best effort, keep last 5, volatile).
+
+    Fresh because QoS overriding writes the overrides into the profile object it is given;
+    rclpy's shared ``qos_profile_sensor_data`` would carry them to every later subscription.
+    """
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5,
+                      reliability=ReliabilityPolicy.BEST_EFFORT,
+                      durability=DurabilityPolicy.VOLATILE)
 
 
 def _descriptor(p: params.Param) -> ParameterDescriptor:
@@ -75,7 +87,7 @@ class AttitudeMonitor(Node):
         self._covariance_k: Optional[float] = None
 
         self._sub = self.create_subscription(
-            Imu, INPUT_TOPIC, self._on_imu, qos_profile_sensor_data,
+            Imu, INPUT_TOPIC, self._on_imu, sensor_data_qos(),
             qos_overriding_options=QoSOverridingOptions.with_default_policies())
         self._imu_pub = self.create_publisher(
             Imu, OUTPUT_TOPIC, QoSProfile(depth=10),
