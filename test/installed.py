@@ -23,7 +23,7 @@ def colcon_build(workspace: Path) -> Path:
 
 
 def sourced_environment(install: Path) -> dict:
-    """The environment after ``source install/setup.bash`` (what ``ros2 run`` runs with)."""
+    """Return the environment after ``source install/setup.bash`` (as ``ros2 run`` has it)."""
     out = subprocess.run(['bash', '-c', f'source {install}/setup.bash && env -0'],
                          capture_output=True, check=True, env=dict(os.environ)).stdout
     env = dict(item.split('=', 1) for item in out.decode().split('\0') if '=' in item)
