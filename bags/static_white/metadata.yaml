@@ -1,0 +1,69 @@
+rosbag2_bagfile_information:
+  version: 9
+  storage_identifier: mcap
+  duration:
+    nanoseconds: 20000000000
+  starting_time:
+    nanoseconds_since_epoch: 1700000000000000000
+  message_count: 8002
+  topics_with_message_count:
+  - topic_metadata:
+      name: /imu/data_raw
+      type: sensor_msgs/msg/Imu
+      serialization_format: cdr
+      offered_qos_profiles:
+      - history: keep_last
+        depth: 5
+        reliability: best_effort
+        durability: volatile
+        deadline:
+          sec: 2147483647
+          nsec: 4294967295
+        lifespan:
+          sec: 2147483647
+          nsec: 4294967295
+        liveliness: automatic
+        liveliness_lease_duration:
+          sec: 2147483647
+          nsec: 4294967295
+        avoid_ros_namespace_conventions: false
+      type_description_hash: RIHS01_7d9a00ff131080897a5ec7e26e315954b8eae3353c3f995c55faf71574000b5b
+    message_count: 4001
+  - topic_metadata:
+      name: /ground_truth/orientation
+      type: geometry_msgs/msg/QuaternionStamped
+      serialization_format: cdr
+      offered_qos_profiles:
+      - history: keep_last
+        depth: 10
+        reliability: reliable
+        durability: volatile
+        deadline:
+          sec: 2147483647
+          nsec: 4294967295
+        lifespan:
+          sec: 2147483647
+          nsec: 4294967295
+        liveliness: automatic
+        liveliness_lease_duration:
+          sec: 2147483647
+          nsec: 4294967295
+        avoid_ros_namespace_conventions: false
+      type_description_hash: RIHS01_381add86c6c3160644d228ca342182c7fd6c7fab11c7a85ad817a9cc22dbac6e
+    message_count: 4001
+  compression_format: ''
+  compression_mode: ''
+  relative_file_paths:
+  - static_white_0.mcap
+  files:
+  - path: static_white_0.mcap
+    starting_time:
+      nanoseconds_since_epoch: 1700000000000000000
+    duration:
+      nanoseconds: 20000000000
+    message_count: 8002
+  custom_data:
+    ck_attitude_monitor.seed: '1'
+    ck_attitude_monitor.K: '2.5e-05'
+    ck_attitude_monitor.generator: ck_attitude_monitor.scenarios
+  ros_distro: jazzy
