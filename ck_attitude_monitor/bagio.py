@@ -34,7 +34,7 @@ _INFINITE = {'sec': 2147483647, 'nsec': 4294967295}
 
 def qos_profile(reliability: str = 'reliable', depth: int = 10, durability: str = 'volatile',
                 history: str = 'keep_last') -> dict:
-    """One offered QoS profile in the rosbag2 (version 9) YAML form."""
+    """Return one offered QoS profile in the rosbag2 (version 9) YAML form."""
     return {'history': history, 'depth': depth, 'reliability': reliability,
             'durability': durability, 'deadline': dict(_INFINITE), 'lifespan': dict(_INFINITE),
             'liveliness': 'automatic', 'liveliness_lease_duration': dict(_INFINITE),
@@ -51,8 +51,10 @@ def _share_file(package: str, relative: str) -> Path:
 
 def message_definition(type_name: str) -> str:
     """
-    The ``ros2msg`` schema text of ``pkg/msg/Type``: its .msg and every dependency, as rosbag2
-    concatenates them (separator line of 80 '=' and ``MSG: pkg/Type``).
+    Return the ``ros2msg`` schema text of ``pkg/msg/Type`` as rosbag2 writes it.
+
+    Its .msg file and every dependency, concatenated with a separator line of 80 '=' and
+    ``MSG: pkg/Type``.
     """
     package, _, name = type_name.split('/')
     done, parts = set(), []
@@ -90,7 +92,7 @@ def _dependencies(text: str, package: str) -> list:
 
 
 def type_hash(type_name: str) -> str:
-    """The RIHS01 type description hash from the package's generated ``.json``."""
+    """Return the RIHS01 type description hash from the package's generated ``.json``."""
     package, _, name = type_name.split('/')
     try:
         data = json.loads(_share_file(package, f'msg/{name}.json').read_text())
@@ -105,7 +107,7 @@ def type_hash(type_name: str) -> str:
 @dataclass
 class _Topic:
     name: str
-    type: str
+    type: str  # noqa: A003
     qos: list
     channel_id: int
     count: int = 0
@@ -175,7 +177,7 @@ class BagWriter:
             self.write(topic, t, row.tobytes())
 
     def add_metadata(self, name: str, values: dict) -> None:
-        """An MCAP metadata record (string values; others are JSON-encoded)."""
+        """Add an MCAP metadata record (string values; others are JSON-encoded)."""
         self._writer.add_metadata(name, {k: v if isinstance(v, str) else json.dumps(v)
                                          for k, v in values.items()})
 
@@ -233,14 +235,14 @@ class BagWriter:
 class Channel:
     """A channel of the bag with its schema name and QoS metadata."""
 
-    id: int
+    id: int  # noqa: A003
     topic: str
-    type: str
+    type: str  # noqa: A003
     encoding: str
     metadata: dict = field(default_factory=dict)
 
     def offered_qos(self) -> list:
-        """The offered QoS profiles (parsed YAML), or []."""
+        """Return the offered QoS profiles (parsed YAML), or []."""
         text = self.metadata.get('offered_qos_profiles', '')
         try:
             value = yaml.safe_load(text) if text else []
@@ -260,7 +262,7 @@ class MessageBatch:
     buffer: bytes
 
     def rows(self, mask: np.ndarray, size: int) -> np.ndarray:
-        """The selected messages (all of ``size`` bytes) as an ``(N, size)`` uint8 array."""
+        """Return the selected messages (all of ``size`` bytes) as ``(N, size)`` uint8."""
         buf = np.frombuffer(self.buffer, np.uint8)
         offs = self.offsets[mask]
         if len(offs) == 0:
@@ -279,7 +281,7 @@ class MessageBatch:
 
 
 def resolve_mcap_files(path) -> list:
-    """The .mcap files of a bag directory (from metadata.yaml, else by glob) or of a file."""
+    """Return the .mcap files of a bag directory (metadata.yaml, else glob) or of a file."""
     path = Path(path)
     if not path.exists():
         raise BagError(f'no such bag: {path}')
@@ -447,7 +449,7 @@ def _string_map(buf: bytes, pos: int) -> tuple:
 
 
 def _decompress_chunk(body: bytes) -> bytes:
-    """The records of a Chunk record body."""
+    """Return the records of a Chunk record body."""
     try:
         _, _, size, _ = struct.unpack_from('<QQQI', body, 0)
         compression, pos = _string(body, 28)

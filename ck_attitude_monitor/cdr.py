@@ -24,12 +24,12 @@ def _body_offset(frame_len: int) -> int:
 
 
 def message_size(frame_id: str, doubles: int) -> int:
-    """Serialized size of a header + ``doubles`` float64 message."""
+    """Return the serialized size of a header + ``doubles`` float64 message."""
     return _body_offset(len(frame_id.encode())) + 8 * doubles
 
 
 def _header_bytes(frame_id: bytes) -> np.ndarray:
-    """The bytes from after the stamp to the first float64 (length, chars, NUL, padding)."""
+    """Return the bytes between the stamp and the first float64 (length, chars, NUL, pad)."""
     body = _body_offset(len(frame_id))
     out = np.zeros(body - 12, dtype=np.uint8)
     out[:4] = np.frombuffer(np.uint32(len(frame_id) + 1).tobytes(), np.uint8)

@@ -132,7 +132,7 @@ _NODE_OPTIONS = (  # (option, parameter, type) shared by analyze and the node's 
 
 def _add_analyze(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser('analyze', help='run the estimator over MCAP bags',
-                       description='Run the node\'s estimator over rosbag2/MCAP bags.')
+                       description="Run the node's estimator over rosbag2/MCAP bags.")
     p.add_argument('bags', nargs='+', metavar='BAG', help='rosbag2 directory or .mcap file')
     p.add_argument('--topic', default='/imu/data_raw', help='sensor_msgs/Imu topic')
     p.add_argument('--truth-topic', help='geometry_msgs/QuaternionStamped ground truth')

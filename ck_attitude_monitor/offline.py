@@ -219,7 +219,7 @@ def analyze(path, config: EstimatorConfig, opts: AnalysisOptions) -> dict:
     truth = _Truth() if opts.truth_topic else None
     outputs = _Outputs(opts, opts.node_values)
     frame_id, samples = '', 0
-    first_log_since_reset, last_result = None, None
+    first_log_since_reset = None
     progress = _Progress(opts.progress)
     try:
         for scanner, batch in reader.batches():
@@ -242,7 +242,6 @@ def analyze(path, config: EstimatorConfig, opts: AnalysisOptions) -> dict:
                 if first_log_since_reset is None or est.health.resets != resets:
                     first_log_since_reset = _first_log_after_last_reset(est, result, log_times,
                                                                         first_log_since_reset)
-                last_result = (result, log_times[result.index])
                 outputs.write(result, log_times[result.index], values[result.index], frame_id,
                               est)
             progress.update(reader.progress())

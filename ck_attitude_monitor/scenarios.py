@@ -18,7 +18,7 @@ import numpy as np
 from . import cdr, synth
 from .bagio import BagWriter, qos_profile
 from .core.conventions import NS_PER_S
-from .core.su2 import rotate, quat_conj
+from .core.su2 import quat_conj, rotate
 
 IMU_TOPIC = '/imu/data_raw'
 TRUTH_TOPIC = '/ground_truth/orientation'
@@ -58,7 +58,7 @@ class Scenario:
         return self.noise ** 2 / self.period
 
     def node_parameters(self) -> dict:
-        """The attitude_monitor parameters that match this sensor."""
+        """Return the attitude_monitor parameters that match this sensor."""
         if self.sensor == 'rate_white':
             return {'noise_model': 'rate_white', 'gyro_noise_density': self.noise}
         return {'noise_model': 'angle_white', 'angle_noise_stddev': self.noise,
@@ -84,7 +84,7 @@ SCENARIOS = {
 
 
 def make_motion(s: Scenario) -> synth.Motion:
-    """The scenario's true motion."""
+    """Return the scenario's true motion."""
     a = s.motion_args
     if s.motion == 'static':
         return synth.PlanarMotion(0.0, name='static')
@@ -182,7 +182,7 @@ def _select(rec: Recording, keep: np.ndarray) -> None:
 
 
 def imu_rows(rec: Recording) -> np.ndarray:
-    """The Imu messages of a recording as CDR rows (REP-145 covariances)."""
+    """Return the Imu messages of a recording as CDR rows (REP-145 covariances)."""
     n = len(rec.stamps)
     gyro_cov = np.zeros(9)
     gyro_cov[[0, 4, 8]] = rec.rate_variance
@@ -196,7 +196,7 @@ def imu_rows(rec: Recording) -> np.ndarray:
 
 
 def truth_rows(rec: Recording) -> np.ndarray:
-    """The ground-truth QuaternionStamped messages (x, y, z, w) on the sensor's clock."""
+    """Return the ground-truth QuaternionStamped rows (x, y, z, w) on the sensor's clock."""
     xyzw = rec.truth[:, [1, 2, 3, 0]]
     return cdr.encode_stamped(rec.truth_stamps, WORLD_FRAME, xyzw)
 
@@ -238,7 +238,7 @@ def make_bags(directory, names=None, compression: str = 'zstd') -> list:
 
 
 def scenario_of(metadata: dict) -> Optional[Scenario]:
-    """The Scenario recorded in a bag's metadata records, or None."""
+    """Return the Scenario recorded in a bag's metadata records, or None."""
     rec = metadata.get(METADATA_NAME)
     if not rec or 'scenario' not in rec:
         return None

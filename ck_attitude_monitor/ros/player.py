@@ -25,7 +25,8 @@ from .convert import ns_to_stamp
 from ..bagio import resolve_mcap_files
 from ..core.errors import BagError
 
-_RELIABILITY = {'reliable': ReliabilityPolicy.RELIABLE, 'best_effort': ReliabilityPolicy.BEST_EFFORT,
+_RELIABILITY = {'reliable': ReliabilityPolicy.RELIABLE,
+                'best_effort': ReliabilityPolicy.BEST_EFFORT,
                 1: ReliabilityPolicy.RELIABLE, 2: ReliabilityPolicy.BEST_EFFORT}
 _DURABILITY = {'volatile': DurabilityPolicy.VOLATILE,
                'transient_local': DurabilityPolicy.TRANSIENT_LOCAL,
@@ -35,7 +36,7 @@ _HISTORY = {'keep_last': HistoryPolicy.KEEP_LAST, 'keep_all': HistoryPolicy.KEEP
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    """The replay command's options."""
+    """Add the replay command's options."""
     p.add_argument('bag', metavar='BAG', help='rosbag2 directory or .mcap file')
     p.add_argument('-r', '--rate', type=float, default=1.0, help='playback rate factor')
     p.add_argument('--clock', nargs='?', type=float, const=40.0, default=None, metavar='HZ',
@@ -55,7 +56,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def qos_from_profiles(profiles: list, override: Optional[dict] = None) -> QoSProfile:
-    """QoS of the first recorded offered profile, with overrides applied."""
+    """Return the QoS of the first recorded offered profile, with overrides applied."""
     base = dict(profiles[0]) if profiles else {}
     base.update(override or {})
     history = _HISTORY.get(base.get('history', 'keep_last'), HistoryPolicy.KEEP_LAST)
@@ -68,7 +69,7 @@ def qos_from_profiles(profiles: list, override: Optional[dict] = None) -> QoSPro
 
 
 def message_class(type_name: str):
-    """The Python message class of ``pkg/msg/Type``."""
+    """Return the Python message class of ``pkg/msg/Type``."""
     package, kind, name = type_name.split('/')
     try:
         return getattr(importlib.import_module(f'{package}.{kind}'), name)
@@ -77,7 +78,7 @@ def message_class(type_name: str):
 
 
 def _messages(files: list, topics: Optional[set]):
-    """All messages of the files in log-time order: ``(log_time, topic, data)``."""
+    """Yield all messages of the files in log-time order: ``(log_time, topic, data)``."""
     from mcap.reader import make_reader
 
     def one(path):
@@ -133,7 +134,7 @@ class Player(Node):
 
 
 def play(player: Player, files: list, args, context=None) -> int:
-    """Publish the messages; return the number published."""
+    """Publish the messages; return how many were published."""
     topics = set(args.topics) if args.topics else None
     period_ns = int(1e9 / args.clock) if args.clock else None
     published, plays = 0, 0
@@ -182,7 +183,7 @@ def _sleep_until(player: Player, target: float, start_wall: float, start_bag: in
 
 
 def run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
-    """The ``replay`` command."""
+    """Run the ``replay`` command."""
     if not args.rate > 0:
         parser.error(f'argument --rate: must be > 0, got {args.rate}')
     if args.clock is not None and not args.clock > 0:
