@@ -525,7 +525,7 @@ class BagReader:
 
     @property
     def damage(self) -> Optional[str]:
-        """The first damage found by the last scan, or None."""
+        """Return the first damage found by the last scan, or None."""
         for s in self.scanners:
             if s.damage:
                 return f'{s.path.name}: {s.damage}'
