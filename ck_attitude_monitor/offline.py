@@ -28,6 +28,9 @@ OUT_TOPICS = {'imu': '/imu/data', 'phi2': '/attitude_monitor/phi2',
               'bound': '/attitude_monitor/bound_deg', 'diagnostics': '/diagnostics'}
 _LEVELS = {health.OK: 0, health.WARN: 1, health.ERROR: 2, health.STALE: 3}
 _PLOT_POINTS = 4000
+_CSV_DTYPE = np.dtype([('stamp_ns', np.int64), ('log_time_ns', np.int64), ('phi2', float),
+                       ('m2', float), ('m4', float), ('bound_deg', float), ('valid', np.int8),
+                       ('qw', float), ('qx', float), ('qy', float), ('qz', float)])
 
 
 @dataclass
@@ -124,9 +127,15 @@ class _Outputs:
         sel = (self.published + 1 + np.arange(n)) % self.every_n == 0
         self.published += n
         if self.csv:
-            rows = np.column_stack([result.stamps_ns, log_times, result.phi2, result.m2,
-                                    result.m4, result.bound_rad * RAD_TO_DEG,
-                                    result.series_valid, result.attitude])
+            rows = np.empty(n, dtype=_CSV_DTYPE)
+            rows['stamp_ns'] = result.stamps_ns
+            rows['log_time_ns'] = log_times
+            for name, column in (('phi2', result.phi2), ('m2', result.m2), ('m4', result.m4),
+                                 ('bound_deg', result.bound_rad * RAD_TO_DEG)):
+                rows[name] = column
+            rows['valid'] = result.series_valid
+            for i, c in enumerate('wxyz'):
+                rows[f'q{c}'] = result.attitude[:, i]
             np.savetxt(self.csv, rows, delimiter=',',
                        fmt=['%d', '%d'] + ['%.17g'] * 4 + ['%d'] + ['%.17g'] * 4)
         if self.opts.plot:

@@ -78,7 +78,7 @@ class AttitudeMonitor(Node):
         self.estimator = AttitudeEstimator(params.estimator_config(self._values))
         self._frame_id = ''
         self._accepted_since_publish = 0
-        self._last_valid_input: Optional[float] = None
+        self._last_valid_input: Optional[int] = None    # node clock (sim time aware), ns
         self._internal_errors = 0
         self._last_log = {}
         self._out = Imu()
@@ -120,7 +120,7 @@ class AttitudeMonitor(Node):
                             f'(stamp {msg.header.stamp.sec}.{msg.header.stamp.nanosec:09d}, '
                             f'rate ({w.x}, {w.y}, {w.z}))')
             return
-        self._last_valid_input = time.monotonic()
+        self._last_valid_input = self.get_clock().now().nanoseconds
         self._frame_id = msg.header.frame_id
         if self._values['use_message_covariance'] and cov0 > 0.0:
             self._apply_message_covariance(cov0)
@@ -177,7 +177,7 @@ class AttitudeMonitor(Node):
     def snapshot(self) -> Snapshot:
         """Return the health snapshot of this instant (for diagnostics and tests)."""
         since = (None if self._last_valid_input is None
-                 else time.monotonic() - self._last_valid_input)
+                 else (self.get_clock().now().nanoseconds - self._last_valid_input) / 1e9)
         return Snapshot(self.estimator.prediction(), self.estimator.health,
                         self.estimator.rate_hz, since, self._values['bound_probability'])
 
@@ -226,13 +226,26 @@ class AttitudeMonitor(Node):
 
 
 def make_executor(context=None):
-    """Create the executor that keeps up: EventsExecutor where available (see README)."""
+    """
+    Create the executor that keeps up: EventsExecutor where available (see README).
+
+    Its constructor calls ``faulthandler.enable()``, which needs a real stderr file; under a
+    replaced ``sys.stderr`` (pytest capture, some launchers) it is given the process's own.
+    """
     try:
         from rclpy.experimental import EventsExecutor
-        return EventsExecutor(context=context)
     except ImportError:  # pragma: no cover - older rclpy
         from rclpy.executors import SingleThreadedExecutor
         return SingleThreadedExecutor(context=context)
+    saved = sys.stderr
+    try:
+        sys.stderr.fileno()
+    except (AttributeError, OSError, ValueError):
+        sys.stderr = sys.__stderr__
+    try:
+        return EventsExecutor(context=context)
+    finally:
+        sys.stderr = saved
 
 
 def spin(node: Node, executor, context=None) -> None:

@@ -239,6 +239,8 @@ def _wait_for_subscribers(player: Player, n: int, timeout: float = 30.0) -> None
     raise BagError(f'no {n} subscriber(s) on every topic within {timeout} s')
 
 
-def _linger(player: Player, seconds: float = 0.5) -> None:
-    """Give reliable writers time to deliver before the participant goes away."""
-    time.sleep(seconds)
+def _linger(player: Player, timeout: float = 10.0) -> None:
+    """Wait until reliable subscribers acknowledged everything before the participant goes."""
+    from rclpy.duration import Duration
+    for pub in player.pubs.values():
+        pub.wait_for_all_acked(Duration(seconds=timeout))

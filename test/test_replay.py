@@ -1,0 +1,147 @@
+"""
+The replay test suite: every committed bag replayed over DDS into the running node.
+
+The player runs as its own process (``python -m ck_attitude_monitor replay``); the node and a
+listener run here. What the node publishes must equal what ``analyze`` computes for the bag.
+"""
+
+import json
+import os
+from pathlib import Path
+import subprocess
+import sys
+
+from ck_attitude_monitor.bagio import BagReader
+from ck_attitude_monitor.cli import main
+from ck_attitude_monitor.scenarios import IMU_TOPIC, scenario_of, SCENARIOS
+from conftest import spin_until
+from diagnostic_msgs.msg import DiagnosticArray
+import numpy as np
+import pytest
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import Imu
+from std_msgs.msg import Float64
+
+ROOT = Path(__file__).resolve().parents[1]
+BAGS = ROOT / 'bags'
+RELIABLE = [
+    Parameter('qos_overrides./imu/data_raw.subscription.reliability', value='reliable'),
+    Parameter('qos_overrides./imu/data_raw.subscription.depth', value=20000),
+]
+
+
+def bag_parameters(name):
+    scenario = scenario_of(BagReader(BAGS / name).metadata)
+    return scenario.node_parameters()
+
+
+class Listener:
+    """The running node plus subscribers to its outputs."""
+
+    def __init__(self, ctx, params):
+        from rclpy.node import Node
+        from ck_attitude_monitor.ros.node import AttitudeMonitor, make_executor
+        self.node = AttitudeMonitor(context=ctx, parameter_overrides=params)
+        self.io = Node('replay_listener', context=ctx)
+        self.phi2, self.imu, self.diag = [], [], []
+        self.io.create_subscription(Float64, 'attitude_monitor/phi2',
+                                    lambda m: self.phi2.append(m.data), 20000)
+        self.io.create_subscription(Imu, 'imu/data', self.imu.append, 20000)
+        self.io.create_subscription(DiagnosticArray, '/diagnostics', self.diag.append, 100)
+        self.executor = make_executor(ctx)
+        self.executor.add_node(self.node)
+        self.executor.add_node(self.io)
+
+    def processed(self):
+        h = self.node.estimator.health
+        return h.accepted + sum(h.rejected.values())
+
+    def close(self):
+        self.executor.shutdown(timeout_sec=1.0)
+        self.node.destroy_node()
+        self.io.destroy_node()
+
+
+def replay(bag, domain_id, tmp_path, *extra):
+    overrides = tmp_path / 'qos.yaml'
+    overrides.write_text('/imu/data_raw:\n  reliability: reliable\n  depth: 20000\n'
+                         '  history: keep_last\n')
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain_id), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
+               PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get('PYTHONPATH', ''))
+    return subprocess.Popen([sys.executable, '-m', 'ck_attitude_monitor', 'replay', str(bag),
+                             '--qos-profile-overrides-path', str(overrides), '--topics',
+                             IMU_TOPIC, '--wait-for-subscribers', '1', *extra],
+                            env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+
+def analyze_csv(bag, params, tmp_path, capsys):
+    csv = tmp_path / 'analysis.csv'
+    args = ['analyze', str(bag), '--json', '--csv', str(csv)]
+    for k, v in params.items():
+        args += [f'--{k.replace("_", "-")}', str(v)]
+    assert main(args) in (0,)
+    summary = json.loads(capsys.readouterr().out)
+    rows = np.loadtxt(csv, delimiter=',', skiprows=1, ndmin=2)
+    stamps = np.loadtxt(csv, delimiter=',', skiprows=1, ndmin=1, usecols=0, dtype=np.int64)
+    return summary, rows, stamps
+
+
+def run_replay(name, ctx, domain_id, tmp_path, capsys, extra_params=(), extra_args=()):
+    params = bag_parameters(name)
+    listener = Listener(ctx, RELIABLE + [Parameter(k, value=v) for k, v in params.items()]
+                        + list(extra_params))
+    try:
+        proc = replay(BAGS / name, domain_id, tmp_path, *extra_args)
+        total = BagReader(BAGS / name).topics[IMU_TOPIC]['count']
+        done = spin_until(listener.executor, lambda: listener.processed() >= total, timeout=60)
+        out, _ = proc.communicate(timeout=30)
+        assert done, (listener.processed(), total, out)
+        assert proc.returncode == 0, out
+        summary, rows, stamps = analyze_csv(BAGS / name, params, tmp_path, capsys)
+        accepted = listener.node.estimator.health.accepted
+        assert spin_until(listener.executor,
+                          lambda: len(listener.phi2) >= accepted and len(listener.imu) >= accepted)
+        return listener, summary, rows, stamps
+    except BaseException:
+        listener.close()
+        raise
+
+
+@pytest.mark.parametrize('name', sorted(SCENARIOS))
+def test_replayed_bag_outputs_equal_analyze(name, ros_context, domain_id, tmp_path, capsys):
+    listener, summary, rows, csv_stamps = run_replay(name, ros_context, domain_id, tmp_path,
+                                                     capsys, extra_args=['--fast'])
+    try:
+        health = listener.node.estimator.health
+        assert health.accepted == summary['accepted'] == len(rows)
+        assert health.rejected == summary['rejected']
+        np.testing.assert_allclose(listener.phi2, rows[:, 2], rtol=1e-12, atol=1e-300)
+        got = np.array([[m.orientation.w, m.orientation.x, m.orientation.y, m.orientation.z]
+                        for m in listener.imu])
+        np.testing.assert_allclose(got, rows[:, 7:11], rtol=0, atol=1e-12)
+        stamps = np.array([m.header.stamp.sec * 10**9 + m.header.stamp.nanosec
+                           for m in listener.imu])
+        np.testing.assert_array_equal(stamps, csv_stamps)
+        if name == 'dirty_white':
+            assert summary['rejected'] == {'non_finite': 2, 'rate_limit': 1, 'zero_stamp': 1,
+                                           'duplicate_stamp': 1, 'backward_stamp': 1,
+                                           'no_gyro_data': 0}
+            assert health.gaps == 1 and health.resets == 1
+    finally:
+        listener.close()
+
+
+def test_replay_with_clock_and_sim_time(ros_context, domain_id, tmp_path, capsys):
+    """--clock 100 at 4x real time with use_sim_time:=true: same outputs, the node on bag time."""
+    name = 'constant_rate_white'
+    listener, summary, rows, _ = run_replay(
+        name, ros_context, domain_id, tmp_path, capsys,
+        extra_params=[Parameter('use_sim_time', value=True)],
+        extra_args=['--clock', '100', '--rate', '4'])
+    try:
+        np.testing.assert_allclose(listener.phi2, rows[:, 2], rtol=1e-12)
+        now = listener.node.get_clock().now().nanoseconds
+        first, last = rows[0, 1], rows[-1, 1]
+        assert first - 1e9 <= now <= last + 1e9          # the node's clock is the bag's clock
+    finally:
+        listener.close()
