@@ -270,8 +270,15 @@ def _run_replay(args: argparse.Namespace, parser: argparse.ArgumentParser) -> in
     return run(args, parser)
 
 
+def _add_demo(sub: argparse._SubParsersAction) -> None:
+    from .demo import add_arguments, run
+    p = sub.add_parser('demo', help='start the node, replay a bag into it, print the bound')
+    add_arguments(p)
+    p.set_defaults(func=run)
+
+
 #: Subcommand registrars besides predict.
-_EXTRA_COMMANDS: list = [_add_make_bags, _add_analyze, _add_replay]
+_EXTRA_COMMANDS: list = [_add_make_bags, _add_analyze, _add_replay, _add_demo]
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:

@@ -6,6 +6,7 @@ Wiring only: every number comes from :class:`ck_attitude_monitor.core.estimator.
 """
 
 import math
+import signal
 import sys
 import time
 from typing import Optional
@@ -273,6 +274,9 @@ def main(args=None) -> int:
         print(f'[{NODE_NAME}] start-up failed: {exc}', file=sys.stderr)
         code = 2
     finally:
+        # a second SIGINT/SIGTERM during clean-up must not turn into a traceback
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
         if executor is not None:
             executor.shutdown(timeout_sec=1.0)
         if node is not None:
