@@ -1,6 +1,7 @@
 """
-The demo: start the node, replay a bundled bag into it over DDS, print the live bound and a
-summary (``scripts/demo`` or ``ck-attitude demo``).
+The demo: the node, a bundled bag replayed into it, the live bound and a summary.
+
+Run as ``scripts/demo`` or ``ck-attitude demo``.
 
 Three processes talk over DDS on loopback: the node (``ck-attitude-monitor`` with the bag's
 parameters), the player (``ck-attitude replay``), and this listener.

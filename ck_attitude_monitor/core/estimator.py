@@ -201,6 +201,7 @@ class AttitudeEstimator:
         self._kt_exact: Optional[float] = 0.0
         self._accepted_since_reset = 0
         self._gap_note = ''
+        self._model_cache = None
 
     def reset(self, reason: str = 'requested',
               initial_attitude: Optional[tuple] = None) -> str:
@@ -477,15 +478,22 @@ class AttitudeEstimator:
             return MotionSummary()
         t = (self._last_ns - seg.start_ns) / NS_PER_S
         bias = float(model.rate_noise_power(self.sample_period)) * t
-        tensor = np.empty((3, 3))
-        for acc, (i, j) in zip(seg.tensor, _TENSOR_INDEX):
-            tensor[i, j] = tensor[j, i] = acc.value
-        tensor -= (bias / 3.0) * np.eye(3)
+        xx, xy, xz, yy, yz, zz = (acc.value for acc in seg.tensor)
+        b = bias / 3.0
+        tensor = np.array([[xx - b, xy, xz], [xy, yy - b, yz], [xz, yz, zz - b]])
         return MotionSummary(t, max(seg.raw_i2.value - bias, 0.0),
                              tuple(a.value for a in seg.rot), tensor)
 
+    def _model_for(self, config: EstimatorConfig):
+        """Return the noise model now (cached; a measured T follows the sample period)."""
+        auto_period = config.noise_model == 'angle_white' and not config.differentiation_time
+        key = (config, self.sample_period if auto_period else None)
+        if self._model_cache is None or self._model_cache[0] != key:
+            self._model_cache = (key, config.build_model(self.sample_period))
+        return self._model_cache[1]
+
     def _segment_prediction(self, config: EstimatorConfig) -> tuple:
-        model = config.build_model(self.sample_period)
+        model = self._model_for(config)
         motion = self._motion(model)
         mom = model.moments(motion, Formula(config.formula), config.order)
         if motion.elapsed == 0.0:

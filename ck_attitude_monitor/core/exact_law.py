@@ -12,6 +12,7 @@ dual, ``p = (1/pi) sin x e^s sqrt(pi/s)/2 sum_k (x - 2 pi k)/(2s) exp(-(x - 2 pi
 The physical angle is ``psi = min(phi, 2 pi - phi)``.
 """
 
+import bisect
 from functools import lru_cache
 import math
 
@@ -185,6 +186,8 @@ def quantile_psi_fast(p: float, kt):
     Accepts a float or an array of Kt.
     """
     table = _psi_quantile_table(_check_p(p))
+    if type(kt) is float and 0.0 < kt < math.inf:           # the per-sample fast path
+        return _interp_scalar(p, kt)
     kt_arr = np.asarray(kt, dtype=float)
     if not np.all(np.isfinite(kt_arr)) or np.any(kt_arr <= 0.0):
         raise ParameterError(f'Kt must be finite and > 0, got {kt!r}')
@@ -192,6 +195,25 @@ def quantile_psi_fast(p: float, kt):
     q = np.exp(np.interp(log_kt, _TABLE_LOG_KT, table)) * np.sqrt(kt_arr)
     q = np.minimum(q, math.pi)
     return float(q) if q.ndim == 0 else q
+
+
+@lru_cache(maxsize=16)
+def _table_lists(p: float) -> tuple:
+    return _TABLE_LOG_KT.tolist(), _psi_quantile_table(p).tolist()
+
+
+def _interp_scalar(p: float, kt: float) -> float:
+    """Scalar twin of the array interpolation in :func:`quantile_psi_fast`."""
+    xs, ys = _table_lists(p)
+    x = math.log(kt)
+    if x <= xs[0]:
+        y = ys[0]
+    elif x >= xs[-1]:
+        y = ys[-1]
+    else:
+        i = bisect.bisect_right(xs, x) - 1
+        y = ys[i] + (ys[i + 1] - ys[i]) * (x - xs[i]) / (xs[i + 1] - xs[i])
+    return min(math.exp(y) * math.sqrt(kt), math.pi)
 
 
 def maxwell_cdf(x: float) -> float:

@@ -48,16 +48,34 @@ class RateSemantics(enum.Enum):
     INTERVAL = 'interval'
 
 
-def _lagrange_weights(times: Sequence, tau) -> list:
-    """Weights of the Lagrange polynomial through ``times`` evaluated at ``tau``."""
-    weights = []
-    for i, ti in enumerate(times):
-        w = 1.0
-        for j, tj in enumerate(times):
+def _lagrange_weights(times: Sequence, taus: Sequence) -> list:
+    """Weights of the Lagrange polynomial through ``times`` at each of ``taus``."""
+    m = len(times)
+    denoms = []
+    for i in range(m):
+        d = 1.0
+        for j in range(m):
             if j != i:
-                w = w * (tau - tj) / (ti - tj)
-        weights.append(w)
-    return weights
+                d = d * (times[i] - times[j])
+        denoms.append(d)
+    out = []
+    for tau in taus:
+        diff = [tau - t for t in times]
+        if m == 4:
+            d0, d1, d2, d3 = diff
+            p01, p23 = d0 * d1, d2 * d3
+            out.append([d1 * p23 / denoms[0], d0 * p23 / denoms[1],
+                        p01 * d3 / denoms[2], p01 * d2 / denoms[3]])
+            continue
+        row = []
+        for i in range(m):
+            w = 1.0 / denoms[i]
+            for j in range(m):
+                if j != i:
+                    w = w * diff[j]
+            row.append(w)
+        out.append(row)
+    return out
 
 
 def magnus4_rotvec(times: Sequence, rates: Sequence, start: int):
@@ -72,11 +90,15 @@ def magnus4_rotvec(times: Sequence, rates: Sequence, start: int):
     a = times[start]
     h = times[start + 1] - a
     rel = [t - a for t in times]
-    nodes = []
-    for offset in (0.5 - _GAUSS_OFFSET, 0.5 + _GAUSS_OFFSET):
-        wts = _lagrange_weights(rel, offset * h)
-        nodes.append([sum(w * r[c] for w, r in zip(wts, rates)) for c in range(3)])
-    (ax, ay, az), (bx, by, bz) = nodes
+    lo, hi = _lagrange_weights(rel, ((0.5 - _GAUSS_OFFSET) * h, (0.5 + _GAUSS_OFFSET) * h))
+    ax = ay = az = bx = by = bz = 0.0
+    for wa, wb, (rx, ry, rz) in zip(lo, hi, rates):
+        ax = ax + wa * rx
+        ay = ay + wa * ry
+        az = az + wa * rz
+        bx = bx + wb * rx
+        by = by + wb * ry
+        bz = bz + wb * rz
     half = 0.5 * h
     k = _MAGNUS_COMMUTATOR * h * h
     return (half * (ax + bx) + k * (ay * bz - az * by),

@@ -30,6 +30,10 @@ ANGLE_VALID_FT = 0.2
 ANGLE_VALID_M4_RATIO = 0.1
 
 
+_EYE3 = np.eye(3)
+_EYE3.setflags(write=False)
+
+
 class Formula(enum.Enum):
     """Which closed forms to use for model (2.2): as printed, or verified (default)."""
 
@@ -43,6 +47,9 @@ def check_value(name: str, value, *, positive: bool = False):
 
     :raises ParameterError: naming ``name`` and the bad value.
     """
+    if type(value) is float or type(value) is int:       # the per-sample fast path
+        if math.isfinite(value) and (value > 0.0 or (value == 0.0 and not positive)):
+            return float(value)
     try:
         arr = np.asarray(value, dtype=float)
     except (TypeError, ValueError):
@@ -126,12 +133,16 @@ class NoiseModel(abc.ABC):
 
     def rate_noise_power(self, sample_period):
         """``E|noise|^2`` (rad^2/s^2) of one measured rate sample, summed over the axes."""
+        if type(sample_period) is float:
+            return 3.0 * self.k / sample_period if sample_period > 0 else 0.0
         period = np.asarray(sample_period, dtype=float)
         return np.where(period > 0, 3.0 * self.k / np.where(period > 0, period, 1.0), 0.0)
 
     def covariance_shape(self, motion: MotionSummary) -> np.ndarray:
         """World-frame covariance shape of the error, ``(..., 3, 3)`` (isotropic by default)."""
-        return np.broadcast_to(np.eye(3), np.shape(motion.elapsed) + (3, 3))
+        if type(motion.elapsed) is float:
+            return _EYE3
+        return np.broadcast_to(_EYE3, np.shape(motion.elapsed) + (3, 3))
 
     def exact_kt(self) -> bool:
         """Whether the exact law of :mod:`.exact_law` applies (white rate noise)."""
@@ -176,7 +187,7 @@ class WhiteRateNoise(NoiseModel):
         kt = self.k * motion.elapsed
         limit = WHITE_VALID_KT_ORDER4 if mom.order >= 4 else WHITE_VALID_KT_ORDER2
         valid = kt <= limit
-        if np.ndim(valid):
+        if type(kt) is not float and np.ndim(valid):
             return valid, ''
         if not valid:
             return False, f'Kt = {kt:.3g} > {limit}: the series is off the exact law by > 1 %'
@@ -223,6 +234,8 @@ class AngleReadoutNoise(NoiseModel):
 
     def rate_noise_power(self, sample_period: float) -> float:
         """Differenced readings: ``2 sigma_n^2 / T^2`` per axis, ``6 K / T`` in all."""
+        if type(sample_period) is float:
+            return 6.0 * self.k / self.period
         return 6.0 * self.k / self.period + 0.0 * np.asarray(sample_period)
 
     def moments(self, motion: MotionSummary, formula: Formula, order: int) -> Moments:
@@ -236,12 +249,16 @@ class AngleReadoutNoise(NoiseModel):
                        check_order(order))
 
     def validity(self, motion: MotionSummary, mom: Moments) -> tuple:
-        elapsed = np.maximum(motion.elapsed, 1e-300)
-        ft = self.period * np.sqrt(motion.i2 / elapsed)
-        ratio = np.abs(mom.m4) / np.maximum(mom.m2, 1e-300)
-        valid = (ft <= ANGLE_VALID_FT) & (ratio <= ANGLE_VALID_M4_RATIO)
-        if np.ndim(valid):
-            return valid, ''
+        if type(motion.elapsed) is float and type(mom.m2) is float:
+            ft = self.period * math.sqrt(motion.i2 / max(motion.elapsed, 1e-300))
+            ratio = abs(mom.m4) / max(mom.m2, 1e-300)
+        else:
+            elapsed = np.maximum(motion.elapsed, 1e-300)
+            ft = self.period * np.sqrt(motion.i2 / elapsed)
+            ratio = np.abs(mom.m4) / np.maximum(mom.m2, 1e-300)
+            valid = (ft <= ANGLE_VALID_FT) & (ratio <= ANGLE_VALID_M4_RATIO)
+            if np.ndim(valid):
+                return valid, ''
         if ft > ANGLE_VALID_FT:
             return False, f'f_rms T = {ft:.3g} > {ANGLE_VALID_FT}: leading order in fT fails'
         if ratio > ANGLE_VALID_M4_RATIO:
