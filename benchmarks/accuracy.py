@@ -16,17 +16,16 @@ from pathlib import Path
 import subprocess
 import sys
 
-import numpy as np
-
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from ck_attitude_monitor import baselines  # noqa: E402
+from ck_attitude_monitor import baselines  # noqa: E402, I100
 from ck_attitude_monitor.core import exact_law, moments as mom  # noqa: E402
 from ck_attitude_monitor.core.integrator import integrate  # noqa: E402
 from ck_attitude_monitor.core.su2 import error_operator, su2_angle  # noqa: E402
 from ck_attitude_monitor.synth import (ConingMotion, mc_readout_error_phi,  # noqa: E402
                                        mc_white_error_phi, Stamps)
+import numpy as np  # noqa: E402
 
 
 def commit() -> str:
@@ -83,9 +82,10 @@ def quantile_table(n: int, rng) -> list:
         psi = np.minimum(phi, 2 * math.pi - phi)
         for p in (0.5, 0.95, 0.99):
             exact = exact_law.quantile_psi(p, kt)
+            maxwell = min(math.sqrt(kt) * exact_law.maxwell_quantile(p), math.pi)
             rows.append(f'| {kt:g} | {p:g} | {math.degrees(exact):.3f} | '
                         f'{math.degrees(float(np.quantile(psi, p))):.3f} | '
-                        f'{math.degrees(min(math.sqrt(kt) * exact_law.maxwell_quantile(p), math.pi)):.3f} |')
+                        f'{math.degrees(maxwell):.3f} |')
     return rows
 
 
