@@ -39,6 +39,8 @@ from .su2 import exp_rotvec_c, quat_mul_c
 _GAUSS_OFFSET = math.sqrt(3.0) / 6.0
 _MAGNUS_COMMUTATOR = math.sqrt(3.0) / 12.0
 _SCAN_BLOCK = 64
+_SCAN_GROUP = 1024
+_BATCH_BLOCK = 8192
 
 
 class RateSemantics(enum.Enum):
@@ -110,8 +112,9 @@ def quat_cumprod(q0: Sequence[float], dq: np.ndarray) -> np.ndarray:
     """
     Inclusive product scan ``out[i] = q0 (x) dq[0] (x) ... (x) dq[i]``, vectorised in blocks.
 
-    Sequential within blocks of 64 (vectorised across blocks), recursive over block totals,
-    renormalised at the end: O(N) work, ~64 numpy calls per level.
+    The sequence is cut into segments of 64; each segment is scanned sequentially, vectorised
+    across segments in cache-sized groups; the segment totals are scanned recursively and
+    applied; the result is renormalised. O(N) work.
     """
     n = len(dq)
     if n == 0:
@@ -120,20 +123,29 @@ def quat_cumprod(q0: Sequence[float], dq: np.ndarray) -> np.ndarray:
     padded = np.zeros((nb * _SCAN_BLOCK, 4))
     padded[:, 0] = 1.0
     padded[:n] = dq
-    comps = [np.ascontiguousarray(padded[:, c].reshape(nb, _SCAN_BLOCK).T) for c in range(4)]
-    for i in range(1, _SCAN_BLOCK):
-        prod = quat_mul_c(*(c[i - 1] for c in comps), *(c[i] for c in comps))
-        for c, p in zip(comps, prod):
-            c[i] = p
-    totals = np.stack([c[-1] for c in comps], axis=-1)
-    if nb == 1:
-        prefix = np.asarray(q0, dtype=float)[None, :]
-    else:
-        prefix = np.vstack([np.asarray(q0, dtype=float)[None, :],
-                            quat_cumprod(q0, totals[:-1])])
-    out = quat_mul_c(*(prefix[:, c][None, :] for c in range(4)), *comps)
-    out = np.stack([o.T.reshape(-1) for o in out], axis=-1)[:n]
-    return out / np.linalg.norm(out, axis=1, keepdims=True)
+    seg = padded.reshape(nb, _SCAN_BLOCK, 4)
+    scanned = np.empty_like(seg)
+    for g in range(0, nb, _SCAN_GROUP):
+        blk = np.ascontiguousarray(seg[g:g + _SCAN_GROUP].transpose(2, 1, 0))  # (4, 64, G)
+        res = np.empty_like(blk)
+        rw, rx, ry, rz = res
+        bw, bx, by, bz = blk
+        w, x, y, z = rw[0], rx[0], ry[0], rz[0] = bw[0], bx[0], by[0], bz[0]
+        for i in range(1, _SCAN_BLOCK):
+            w, x, y, z = quat_mul_c(w, x, y, z, bw[i], bx[i], by[i], bz[i])
+            rw[i], rx[i], ry[i], rz[i] = w, x, y, z
+        scanned[g:g + _SCAN_GROUP] = res.transpose(2, 1, 0)
+    first = np.asarray(q0, dtype=float)[None, :]
+    prefix = first if nb == 1 else np.vstack([first, quat_cumprod(q0, scanned[:-1, -1])])
+    out = np.empty((nb, _SCAN_BLOCK, 4))
+    for g in range(0, nb, _SCAN_GROUP):
+        p = prefix[g:g + _SCAN_GROUP].T[:, :, None]           # (4, G, 1)
+        s = scanned[g:g + _SCAN_GROUP].transpose(2, 0, 1)    # (4, G, 64)
+        prod = quat_mul_c(*p, *s)
+        for c in range(4):
+            out[g:g + _SCAN_GROUP, :, c] = prod[c]
+    out = out.reshape(-1, 4)[:n]
+    return out / np.sqrt(np.einsum('ij,ij->i', out, out))[:, None]
 
 
 class AttitudeIntegrator:
@@ -255,13 +267,19 @@ class AttitudeIntegrator:
         all_t = np.concatenate([prev_t, stamps_ns])
         all_w = np.vstack([prev_w, rates])
         n = len(stamps_ns)
-        base = all_t[:n]
-        times = [(all_t[i:i + n] - base) / NS_PER_S for i in range(4)]
-        wins = [tuple(all_w[i:i + n, c] for c in range(3)) for i in range(4)]
-        commit = np.stack(exp_rotvec_c(*magnus4_rotvec(times, wins, 1), xp=np), axis=-1)
+        commit = np.empty((n, 4))
+        prov = np.empty((n, 4))
+        for a in range(0, n, _BATCH_BLOCK):           # blocks that stay in cache
+            b = min(n, a + _BATCH_BLOCK)
+            base = all_t[a:b]
+            times = [(all_t[a + i:b + i] - base) / NS_PER_S for i in range(4)]
+            wins = [tuple(all_w[a + i:b + i, c] for c in range(3)) for i in range(4)]
+            for target, start in ((commit, 1), (prov, 2)):
+                parts = exp_rotvec_c(*magnus4_rotvec(times, wins, start), xp=np)
+                for c, part in enumerate(parts):
+                    target[a:b, c] = part
         committed = quat_cumprod(self._committed, commit)
-        prov = exp_rotvec_c(*magnus4_rotvec(times, wins, 2), xp=np)
-        out = np.stack(quat_mul_c(*committed.T, *prov), axis=-1)
+        out = np.stack(quat_mul_c(*committed.T, *prov.T), axis=-1)
         out /= np.linalg.norm(out, axis=1, keepdims=True)
         self._committed = tuple(committed[-1])
         self._finish_batch(stamps_ns, rates, tuple(out[-1]))
