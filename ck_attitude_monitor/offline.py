@@ -28,6 +28,7 @@ OUT_TOPICS = {'imu': '/imu/data', 'phi2': '/attitude_monitor/phi2',
               'bound': '/attitude_monitor/bound_deg', 'diagnostics': '/diagnostics'}
 _LEVELS = {health.OK: 0, health.WARN: 1, health.ERROR: 2, health.STALE: 3}
 _PLOT_POINTS = 4000
+_BATCH = 65536             # samples per estimator call: bounds memory, amortises overhead
 _CSV_DTYPE = np.dtype([('stamp_ns', np.int64), ('log_time_ns', np.int64), ('phi2', float),
                        ('m2', float), ('m4', float), ('bound_deg', float), ('valid', np.int8),
                        ('qw', float), ('qx', float), ('qy', float), ('qz', float)])
@@ -227,8 +228,26 @@ def analyze(path, config: EstimatorConfig, opts: AnalysisOptions) -> dict:
     est = AttitudeEstimator(config)
     truth = _Truth() if opts.truth_topic else None
     outputs = _Outputs(opts, opts.node_values)
-    frame_id, samples = '', 0
-    first_log_since_reset = None
+    state = {'samples': 0, 'first_log': None}
+    pending = []
+
+    def flush() -> None:
+        if not pending:
+            return
+        stamps = np.concatenate([p[0] for p in pending])
+        values = np.vstack([p[1] for p in pending])
+        log_times = np.concatenate([p[2] for p in pending])
+        frame = pending[-1][3]
+        pending.clear()
+        resets = est.health.resets
+        result = est.add_samples(stamps, values[:, cdr.IMU_ANGULAR_VELOCITY],
+                                 values[:, cdr.IMU_ANGULAR_VELOCITY_COV.start] != -1.0)
+        if len(result.index):
+            if state['first_log'] is None or est.health.resets != resets:
+                state['first_log'] = _first_log_after_last_reset(est, result, log_times,
+                                                                 state['first_log'])
+            outputs.write(result, log_times[result.index], values[result.index], frame, est)
+
     progress = _Progress(opts.progress)
     try:
         for scanner, batch in reader.batches():
@@ -242,21 +261,18 @@ def analyze(path, config: EstimatorConfig, opts: AnalysisOptions) -> dict:
             if not mask.any():
                 continue
             stamps, frame_id, values = _decode_imu(batch, mask)
-            log_times = batch.log_times[mask]
-            samples += len(stamps)
-            resets = est.health.resets
-            result = est.add_samples(stamps, values[:, cdr.IMU_ANGULAR_VELOCITY],
-                                     values[:, cdr.IMU_ANGULAR_VELOCITY_COV.start] != -1.0)
-            if len(result.index):
-                if first_log_since_reset is None or est.health.resets != resets:
-                    first_log_since_reset = _first_log_after_last_reset(est, result, log_times,
-                                                                        first_log_since_reset)
-                outputs.write(result, log_times[result.index], values[result.index], frame_id,
-                              est)
+            if pending and pending[-1][3] != frame_id:
+                flush()
+            pending.append((stamps, values, batch.log_times[mask], frame_id))
+            state['samples'] += len(stamps)
+            if sum(len(p[0]) for p in pending) >= _BATCH:
+                flush()
             progress.update(reader.progress())
+        flush()
     finally:
         progress.close()
         outputs.close()
+    samples, first_log_since_reset = state['samples'], state['first_log']
     if samples == 0 and not known:
         damage = reader.damage
         raise BagError(f'{path}: no {IMU_TYPE} messages on {opts.topic!r}'

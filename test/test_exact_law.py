@@ -114,3 +114,16 @@ def test_quantiles_against_monte_carlo_ks(kt, rng):
     assert ks_statistic(phi, lambda x: law.cdf_phi(x, kt)) < crit
     psi = np.minimum(phi, 2 * math.pi - phi)
     assert ks_statistic(psi, lambda x: law.cdf_psi(x, kt)) < crit
+
+
+def test_shipped_quantile_tables_equal_a_rebuild():
+    """The shipped tables (data/psi_quantiles.npz) equal the computation at sampled points."""
+    with np.load(law.TABLE_FILE) as data:
+        np.testing.assert_array_equal(data['log_kt'], law._TABLE_LOG_KT)
+        assert tuple(data['probabilities']) == law.SHIPPED_PROBABILITIES
+        for key, p in zip(data['keys'], data['probabilities']):
+            table = data[str(key)]
+            for i in (0, 700, 1400, 2000, len(table) - 1):
+                kt = float(law._TABLE_KT[i])
+                assert table[i] == pytest.approx(math.log(law.quantile_psi(p, kt)
+                                                          / math.sqrt(kt)), abs=1e-12)

@@ -15,6 +15,7 @@ The physical angle is ``psi = min(phi, 2 pi - phi)``.
 import bisect
 from functools import lru_cache
 import math
+from pathlib import Path
 
 import numpy as np
 
@@ -25,6 +26,9 @@ _DUAL_BELOW = 0.1
 _GL_NODES, _GL_WEIGHTS = np.polynomial.legendre.leggauss(96)
 _TABLE_KT = np.logspace(-8, 3, 2201)
 _TABLE_LOG_KT = np.log(_TABLE_KT)
+TABLE_FILE = Path(__file__).with_name('data') / 'psi_quantiles.npz'
+#: probabilities whose quantile tables are shipped (regenerate: python -m ...exact_law)
+SHIPPED_PROBABILITIES = (0.5, 0.9, 0.95, 0.99, 0.995, 0.999)
 
 
 def _check_kt(kt: float) -> float:
@@ -171,10 +175,23 @@ def quantile_psi(p: float, kt: float) -> float:
                   min(math.pi, _scale(kt)))
 
 
+def build_psi_quantile_table(p: float) -> np.ndarray:
+    """``log(quantile_psi(p, Kt) / sqrt(Kt))`` on the log grid ``_TABLE_KT`` (about 1 s)."""
+    return np.log([quantile_psi(p, kt) / math.sqrt(kt) for kt in _TABLE_KT])
+
+
 @lru_cache(maxsize=16)
 def _psi_quantile_table(p: float) -> np.ndarray:
-    """``log(quantile_psi(p, Kt) / sqrt(Kt))`` on a log grid of Kt (built once per p)."""
-    return np.log([quantile_psi(p, kt) / math.sqrt(kt) for kt in _TABLE_KT])
+    """The table for p: shipped in ``data/psi_quantiles.npz`` for common p, else built."""
+    try:
+        with np.load(TABLE_FILE) as data:
+            if np.array_equal(data['log_kt'], _TABLE_LOG_KT):
+                for key, prob in zip(data['keys'], data['probabilities']):
+                    if prob == p:
+                        return data[str(key)]
+    except (OSError, KeyError, ValueError):
+        pass
+    return build_psi_quantile_table(p)
 
 
 def quantile_psi_fast(p: float, kt):
@@ -227,3 +244,15 @@ def maxwell_quantile(p: float) -> float:
     def pdf(x):
         return math.sqrt(2.0 / math.pi) * x * x * math.exp(-0.5 * x * x)
     return _solve(maxwell_cdf, pdf, _check_p(p), 1.5, 40.0)
+
+
+def write_shipped_tables(path: Path = TABLE_FILE) -> None:
+    """Regenerate ``data/psi_quantiles.npz`` (``python -m ck_attitude_monitor.core.exact_law``)."""
+    path.parent.mkdir(exist_ok=True)
+    tables = {f't{i}': build_psi_quantile_table(p) for i, p in enumerate(SHIPPED_PROBABILITIES)}
+    np.savez_compressed(path, log_kt=_TABLE_LOG_KT, probabilities=np.array(SHIPPED_PROBABILITIES),
+                        keys=np.array(list(tables)), **tables)
+
+
+if __name__ == '__main__':
+    write_shipped_tables()

@@ -1,0 +1,223 @@
+"""
+Offline analysis against the MCAP limits, measured in one run (run on demand, not a test).
+
+    python benchmarks/offline_throughput.py [--messages 1000000] [--repeat 3] [--memory]
+
+Bags of sensor_msgs/Imu (324-byte CDR, zstd chunks), single-topic and mixed with an interleaved
+ground-truth topic. Reports messages/s (median and range over the repetitions) of
+``analyze`` against (a) mcap_ros2 decode + one Python update per message (the naive path),
+(b) the mcap library's ``iter_messages`` with no decode, (c) decompressing every chunk and
+nothing else (the I/O + decompression floor); the vectorised core alone; and with
+``--memory`` the peak RSS of a whole ``analyze`` process on bags of 1e5, 1e6 and 1e7 messages.
+"""
+
+import argparse
+import json
+import os
+from pathlib import Path
+import platform
+import statistics
+import struct
+import subprocess
+import sys
+import tempfile
+import time
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from ck_attitude_monitor import cdr  # noqa: E402, I100
+from ck_attitude_monitor.bagio import BagWriter, qos_profile  # noqa: E402
+from ck_attitude_monitor.core.estimator import AttitudeEstimator, EstimatorConfig  # noqa: E402
+from ck_attitude_monitor.offline import AnalysisOptions, analyze  # noqa: E402
+import numpy as np  # noqa: E402
+
+
+def cpu_model() -> str:
+    try:
+        for line in open('/proc/cpuinfo'):
+            if line.startswith('model name'):
+                return line.split(':', 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or 'unknown'
+
+
+def make_bag(path: Path, n: int, mixed: bool, block: int = 100_000) -> None:
+    """n Imu messages at 1 kHz (and as many truth messages if mixed)."""
+    rng = np.random.default_rng(1)
+    with BagWriter(path) as bag:
+        bag.add_topic('/imu/data_raw', 'sensor_msgs/msg/Imu', [qos_profile('best_effort', 5)])
+        if mixed:
+            bag.add_topic('/ground_truth/orientation', 'geometry_msgs/msg/QuaternionStamped')
+        for a in range(0, n, block):
+            m = min(block, n - a)
+            stamps = 1_700_000_000 * 10**9 + (a + np.arange(m, dtype=np.int64)) * 1_000_000
+            values = cdr.imu_values(angular_velocity=rng.normal(0, 0.5, (m, 3)),
+                                    orientation_cov=[-1.0] + [0.0] * 8, n=m)
+            rows = cdr.encode_stamped(stamps, 'imu_link', values)
+            truth = cdr.encode_stamped(stamps, 'world', np.tile([0, 0, 0, 1.0], (m, 1))) \
+                if mixed else None
+            for i in range(m):
+                t = int(stamps[i])
+                bag.write('/imu/data_raw', t, rows[i].tobytes())
+                if mixed:
+                    bag.write('/ground_truth/orientation', t, truth[i].tobytes())
+
+
+def mcap_file(bag: Path) -> Path:
+    return next(bag.glob('*.mcap'))
+
+
+def run_analyze(bag: Path) -> int:
+    return analyze(bag, EstimatorConfig(gyro_noise_density=0.001), AnalysisOptions())['samples']
+
+
+def run_naive(bag: Path) -> int:
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+    est = AttitudeEstimator(EstimatorConfig(gyro_noise_density=0.001))
+    n = 0
+    with open(mcap_file(bag), 'rb') as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        for _, _, _, msg in reader.iter_decoded_messages(topics=['/imu/data_raw']):
+            s, w = msg.header.stamp, msg.angular_velocity
+            est.add_sample(s.sec * 10**9 + s.nanosec, w.x, w.y, w.z,
+                           msg.angular_velocity_covariance[0] != -1.0)
+            est.prediction()
+            n += 1
+    return n
+
+
+def run_iter(bag: Path) -> int:
+    from mcap.reader import make_reader
+    n = 0
+    with open(mcap_file(bag), 'rb') as f:
+        for _ in make_reader(f).iter_messages(topics=['/imu/data_raw']):
+            n += 1
+    return n
+
+
+def run_floor(bag: Path) -> int:
+    """Decompress every chunk and nothing else; returns the chunks' message counts."""
+    import zstandard
+    dctx = zstandard.ZstdDecompressor()
+    n = 0
+    with open(mcap_file(bag), 'rb') as f:
+        f.seek(8)
+        while True:
+            head = f.read(9)
+            if len(head) < 9:
+                break
+            op, length = head[0], struct.unpack_from('<Q', head, 1)[0]
+            body = f.read(length)
+            if op == 0x02:
+                break
+            if op == 0x06:
+                size = struct.unpack_from('<Q', body, 16)[0]
+                clen = struct.unpack_from('<I', body, 28)[0]
+                pos = 32 + clen
+                rlen = struct.unpack_from('<Q', body, pos)[0]
+                data = dctx.decompress(body[pos + 8:pos + 8 + rlen], max_output_size=size)
+                n += len(data) // 355          # Imu records of this bag (31 + 324 bytes)
+    return n
+
+
+def run_core(n: int) -> int:
+    rng = np.random.default_rng(0)
+    stamps = 10**9 + np.arange(n, dtype=np.int64) * 1_000_000
+    rates = rng.normal(0, 0.5, (n, 3))
+    est = AttitudeEstimator(EstimatorConfig(gyro_noise_density=0.001))
+    for a in range(0, n, 65536):
+        est.add_samples(stamps[a:a + 65536], rates[a:a + 65536])
+    return n
+
+
+def timed(fn, arg, repeat: int) -> dict:
+    rates, count = [], None
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        count = fn(arg)
+        rates.append(count / (time.perf_counter() - t0))
+    return {'median': statistics.median(rates), 'min': min(rates), 'max': max(rates),
+            'messages': count}
+
+
+def process_rss(bag: Path) -> tuple:
+    """Wall time and peak RSS (MB) of a whole ``analyze`` process."""
+    code = ('import resource, sys, time; t0 = time.perf_counter(); '
+            'from ck_attitude_monitor.cli import main; '
+            f'rc = main(["analyze", {str(bag)!r}, "--json", "--gyro-noise-density", "0.001"]); '
+            'print(time.perf_counter() - t0, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, '
+            'file=sys.stderr)')
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    t0 = time.perf_counter()
+    out = subprocess.run([sys.executable, '-c', code], env=env, capture_output=True, text=True,
+                         check=True)
+    wall = time.perf_counter() - t0
+    inner, rss_kb = out.stderr.strip().split('\n')[-1].split()
+    return wall, float(inner), int(rss_kb) / 1024
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split('\n')[1])
+    parser.add_argument('--messages', type=int, default=1_000_000)
+    parser.add_argument('--repeat', type=int, default=3)
+    parser.add_argument('--naive-messages', type=int, default=100_000,
+                        help='the naive path runs on a prefix-sized bag of this many messages')
+    parser.add_argument('--memory', action='store_true', help='peak RSS at 1e5, 1e6, 1e7')
+    parser.add_argument('--json', help='also write the results here')
+    args = parser.parse_args(argv)
+    results = {'cpu': cpu_model(), 'cores': os.cpu_count(), 'messages': args.messages}
+    with tempfile.TemporaryDirectory(dir=os.environ.get('CK_BENCH_TMP')) as tmp:
+        tmp = Path(tmp)
+        single, mixed, small = tmp / 'single', tmp / 'mixed', tmp / 'small'
+        t0 = time.perf_counter()
+        make_bag(single, args.messages, False)
+        make_bag(mixed, args.messages, True)
+        make_bag(small, args.naive_messages, False)
+        results['bag_mb'] = round(mcap_file(single).stat().st_size / 1e6, 1)
+        print(f'bags written in {time.perf_counter() - t0:.1f} s '
+              f'({results["bag_mb"]} MB single-topic)', flush=True)
+        rows = [('analyze (single topic)', run_analyze, single),
+                ('analyze (mixed with truth)', run_analyze, mixed),
+                ('(a) mcap_ros2 decode + per-message update', run_naive, small),
+                ('(b) mcap iter_messages, no decode', run_iter, single),
+                ('(c) decompress every chunk (floor)', run_floor, single)]
+        for name, fn, bag in rows:
+            results[name] = timed(fn, bag, args.repeat)
+            r = results[name]
+            print(f'{name:45s} {r["median"] / 1e6:8.3f} M msg/s '
+                  f'[{r["min"] / 1e6:.3f} .. {r["max"] / 1e6:.3f}]', flush=True)
+        results['core (integrate + moments on arrays)'] = timed(run_core, args.messages,
+                                                               args.repeat)
+        r = results['core (integrate + moments on arrays)']
+        print(f'{"core (integrate + moments on arrays)":45s} {r["median"] / 1e6:8.3f} M '
+              f'samples/s [{r["min"] / 1e6:.3f} .. {r["max"] / 1e6:.3f}]')
+        a = results['analyze (single topic)']['median']
+        results['ratios'] = {
+            'analyze / naive': a / results['(a) mcap_ros2 decode + per-message update']['median'],
+            'analyze / iter_messages': a / results['(b) mcap iter_messages, no decode']['median'],
+            'floor / analyze': results['(c) decompress every chunk (floor)']['median'] / a}
+        print(json.dumps(results['ratios']))
+        wall, inner, rss = process_rss(single)
+        results['process'] = {'wall_s': wall, 'analyze_s': inner, 'peak_rss_mb': rss}
+        print(f'whole process on {args.messages} messages: {wall:.2f} s wall '
+              f'(import + analyze), peak RSS {rss:.0f} MB')
+        if args.memory:
+            results['memory'] = {}
+            for n in (100_000, 1_000_000, 10_000_000):
+                bag = tmp / f'mem{n}'
+                make_bag(bag, n, False)
+                wall, inner, rss = process_rss(bag)
+                results['memory'][n] = {'wall_s': wall, 'peak_rss_mb': rss}
+                print(f'{n:>10d} messages: {wall:6.2f} s, peak RSS {rss:.0f} MB', flush=True)
+                for f in bag.iterdir():
+                    f.unlink()
+    if args.json:
+        Path(args.json).write_text(json.dumps(results, indent=1, default=str))
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
