@@ -176,6 +176,7 @@ class _Segment:
 
 
 _TENSOR_INDEX = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
+_EYE9 = np.eye(3).reshape(1, 9)
 
 
 class AttitudeEstimator:
@@ -320,6 +321,8 @@ class AttitudeEstimator:
     def _accumulate(self, q: tuple, wx: float, wy: float, wz: float, dt: float) -> None:
         seg = self._segment
         seg.samples += 1
+        if not self._model.uses_motion:      # white noise: the moments ignore the motion
+            return
         seg.raw_i2.add((wx * wx + wy * wy + wz * wz) * dt)
         world = _rotate(q, wx, wy, wz)
         for acc, c in zip(seg.rot, world):
@@ -417,6 +420,23 @@ class AttitudeEstimator:
         q_before = np.vstack([q_first, att[:-1]])
         dt = np.diff(st, prepend=self._last_ns) / NS_PER_S
         seg = self._segment
+        if self._model.uses_motion:
+            cum_i2, cum_rot, cum_tensor = self._accumulate_many(seg, q_before, w, dt)
+        else:
+            cum_i2, cum_rot, cum_tensor = None, None, None
+        seg.samples += len(st)
+        n_before = self._accepted_since_reset
+        self._last_ns = int(st[-1])
+        self._accepted_since_reset += len(st)
+        self.health.accepted += len(st)
+        self.health.last_stamp_ns = self._last_ns
+        pred = self._predict_arrays(st, n_before, cum_i2, cum_rot, cum_tensor)
+        return BatchResult(a + idx, st, att, *pred)
+
+    @staticmethod
+    def _accumulate_many(seg: _Segment, q_before: np.ndarray, w: np.ndarray,
+                         dt: np.ndarray) -> tuple:
+        """Cumulative motion integrals per sample, and the segment sums advanced."""
         e2 = (w * w).sum(1) * dt
         world = _rotate(tuple(q_before.T), w[:, 0], w[:, 1], w[:, 2])
         cum_i2 = seg.raw_i2.value + np.cumsum(e2)
@@ -428,14 +448,7 @@ class AttitudeEstimator:
             acc.add(float((c * dt).sum()))
         for acc, (i, j) in zip(seg.tensor, _TENSOR_INDEX):
             acc.add(float((world[i] * world[j] * dt).sum()))
-        seg.samples += len(st)
-        n_before = self._accepted_since_reset
-        self._last_ns = int(st[-1])
-        self._accepted_since_reset += len(st)
-        self.health.accepted += len(st)
-        self.health.last_stamp_ns = self._last_ns
-        pred = self._predict_arrays(st, n_before, cum_i2, cum_rot, cum_tensor)
-        return BatchResult(a + idx, st, att, *pred)
+        return cum_i2, cum_rot, cum_tensor
 
     def _predict_arrays(self, st: np.ndarray, n_before: int, cum_i2: np.ndarray,
                         cum_rot: list, cum_tensor: list) -> tuple:
@@ -446,12 +459,16 @@ class AttitudeEstimator:
         period = elapsed / np.maximum(count - 1, 1)
         model = cfg.build_model(period)
         t_seg = (st - self._segment.start_ns) / NS_PER_S
-        bias = model.rate_noise_power(period) * t_seg
-        tensor = np.empty((len(st), 3, 3))
-        for c, (i, j) in zip(cum_tensor, _TENSOR_INDEX):
-            tensor[:, i, j] = tensor[:, j, i] = c
-        tensor -= (bias / 3.0)[:, None, None] * np.eye(3)
-        motion = MotionSummary(t_seg, np.maximum(cum_i2 - bias, 0.0), tuple(cum_rot), tensor)
+        if model.uses_motion:
+            bias = model.rate_noise_power(period) * t_seg
+            tensor = np.empty((len(st), 3, 3))
+            for c, (i, j) in zip(cum_tensor, _TENSOR_INDEX):
+                tensor[:, i, j] = tensor[:, j, i] = c
+            tensor -= (bias / 3.0)[:, None, None] * np.eye(3)
+            motion = MotionSummary(t_seg, np.maximum(cum_i2 - bias, 0.0), tuple(cum_rot),
+                                   tensor)
+        else:
+            motion = MotionSummary(t_seg)
         seg = model.moments(motion, Formula(cfg.formula), cfg.order)
         live = t_seg > 0
         seg = Moments(np.where(live, seg.m2, 0.0), np.where(live, seg.m4, 0.0), cfg.order)
@@ -465,11 +482,14 @@ class AttitudeEstimator:
         if self._gap_note:
             valid[:] = False
             bound = np.full(st.shape, math.pi)
-        shape = model.covariance_shape(motion)
-        trace = np.trace(shape, axis1=-2, axis2=-1)
-        scale = np.where(trace > 0, seg.phi2 / np.where(trace > 0, trace, 1.0), 0.0)
-        cov = self._offset_cov + shape * scale[:, None, None]
-        return (m2, m4, phi2, bound, valid, cov.reshape(-1, 9))
+        if model.uses_motion:
+            shape = model.covariance_shape(motion)
+            trace = np.trace(shape, axis1=-2, axis2=-1)
+            scale = np.where(trace > 0, seg.phi2 / np.where(trace > 0, trace, 1.0), 0.0)
+            cov = (self._offset_cov + shape * scale[:, None, None]).reshape(-1, 9)
+        else:                                 # isotropic: phi2 / 3 on the diagonal
+            cov = self._offset_cov.reshape(1, 9) + (seg.phi2 / 3.0)[:, None] * _EYE9
+        return (m2, m4, phi2, bound, valid, cov)
 
     # -- predictions -------------------------------------------------------------------
     def _motion(self, model: NoiseModel) -> MotionSummary:

@@ -112,6 +112,8 @@ class NoiseModel(abc.ABC):
 
     name: str = ''
     semantics: RateSemantics = RateSemantics.POINT
+    #: whether the moments depend on the motion (int |w|^2 dt, F, the rate tensor)
+    uses_motion: bool = False
 
     @property
     @abc.abstractmethod
@@ -211,6 +213,7 @@ class AngleReadoutNoise(NoiseModel):
 
     name = 'angle_white'
     semantics = RateSemantics.INTERVAL
+    uses_motion = True
 
     def __post_init__(self) -> None:
         object.__setattr__(self, 'density', check_value('K (angle noise density)', self.density))
