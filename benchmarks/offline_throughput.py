@@ -44,7 +44,7 @@ def cpu_model() -> str:
 
 
 def make_bag(path: Path, n: int, mixed: bool, block: int = 100_000) -> None:
-    """n Imu messages at 1 kHz (and as many truth messages if mixed)."""
+    """Write n Imu messages at 1 kHz (and as many truth messages if mixed)."""
     rng = np.random.default_rng(1)
     with BagWriter(path) as bag:
         bag.add_topic('/imu/data_raw', 'sensor_msgs/msg/Imu', [qos_profile('best_effort', 5)])
@@ -189,8 +189,8 @@ def main(argv=None) -> int:
             r = results[name]
             print(f'{name:45s} {r["median"] / 1e6:8.3f} M msg/s '
                   f'[{r["min"] / 1e6:.3f} .. {r["max"] / 1e6:.3f}]', flush=True)
-        results['core (integrate + moments on arrays)'] = timed(run_core, args.messages,
-                                                               args.repeat)
+        core = timed(run_core, args.messages, args.repeat)
+        results['core (integrate + moments on arrays)'] = core
         r = results['core (integrate + moments on arrays)']
         print(f'{"core (integrate + moments on arrays)":45s} {r["median"] / 1e6:8.3f} M '
               f'samples/s [{r["min"] / 1e6:.3f} .. {r["max"] / 1e6:.3f}]')

@@ -176,7 +176,7 @@ def quantile_psi(p: float, kt: float) -> float:
 
 
 def build_psi_quantile_table(p: float) -> np.ndarray:
-    """``log(quantile_psi(p, Kt) / sqrt(Kt))`` on the log grid ``_TABLE_KT`` (about 1 s)."""
+    """Compute ``log(quantile_psi(p, Kt) / sqrt(Kt))`` on the grid ``_TABLE_KT`` (~1 s)."""
     return np.log([quantile_psi(p, kt) / math.sqrt(kt) for kt in _TABLE_KT])
 
 
