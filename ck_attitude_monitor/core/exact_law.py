@@ -182,7 +182,7 @@ def build_psi_quantile_table(p: float) -> np.ndarray:
 
 @lru_cache(maxsize=16)
 def _psi_quantile_table(p: float) -> np.ndarray:
-    """The table for p: shipped in ``data/psi_quantiles.npz`` for common p, else built."""
+    """Return the table for p: shipped in ``data/psi_quantiles.npz`` for common p, else built."""
     try:
         with np.load(TABLE_FILE) as data:
             if np.array_equal(data['log_kt'], _TABLE_LOG_KT):
