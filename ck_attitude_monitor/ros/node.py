@@ -80,6 +80,7 @@ class AttitudeMonitor(Node):
         self._frame_id = ''
         self._accepted_since_publish = 0
         self._last_valid_input: Optional[int] = None    # node clock (sim time aware), ns
+        self._accepted_seen = 0
         self._internal_errors = 0
         self._last_log = {}
         self._out = Imu()
@@ -121,7 +122,6 @@ class AttitudeMonitor(Node):
                             f'(stamp {msg.header.stamp.sec}.{msg.header.stamp.nanosec:09d}, '
                             f'rate ({w.x}, {w.y}, {w.z}))')
             return
-        self._last_valid_input = self.get_clock().now().nanoseconds
         self._frame_id = msg.header.frame_id
         if self._values['use_message_covariance'] and cov0 > 0.0:
             self._apply_message_covariance(cov0)
@@ -176,9 +176,18 @@ class AttitudeMonitor(Node):
 
     # -- diagnostics, reset, parameters ------------------------------------------------
     def snapshot(self) -> Snapshot:
-        """Return the health snapshot of this instant (for diagnostics and tests)."""
+        """Return the health snapshot of this instant (for diagnostics and tests).
+
+        Staleness is tracked here, not per message: the node-clock time (sim-time aware) of the
+        first snapshot that saw new accepted samples; resolution one diagnostics period.
+        """
+        now = self.get_clock().now().nanoseconds
+        accepted = self.estimator.health.accepted
+        if accepted != self._accepted_seen:
+            self._accepted_seen = accepted
+            self._last_valid_input = now
         since = (None if self._last_valid_input is None
-                 else (self.get_clock().now().nanoseconds - self._last_valid_input) / 1e9)
+                 else (now - self._last_valid_input) / 1e9)
         return Snapshot(self.estimator.prediction(), self.estimator.health,
                         self.estimator.rate_hz, since, self._values['bound_probability'])
 

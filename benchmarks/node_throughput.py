@@ -1,0 +1,244 @@
+"""
+The live node against a bare rclpy subscriber, measured in one run (on demand, not a test).
+
+    python benchmarks/node_throughput.py [--rates 1000 2000 5000 10000 0] [--repeat 3]
+
+A publisher process sends sensor_msgs/Imu at fixed rates (0 = as fast as it can), stamping each
+header with the send time. The second process is (a) a bare subscriber on EventsExecutor that
+only counts (the baseline) or (b) the node with all outputs on; for (b) this process listens to
+what the node publishes. Per rate and QoS (reliable depth 10, best effort): received rate,
+loss %, CPU us per message (process CPU time / messages) and latency p50/p99/p99.9 from the
+input stamp to the callback (bare) or to the arrival of ``~/phi2`` (node). Medians and ranges
+over the repetitions. Every process runs with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST.
+"""
+
+import argparse
+import json
+import os
+from pathlib import Path
+import statistics
+import subprocess
+import sys
+import time
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+
+DURATION = 2.0
+MAX_COUNT = 30_000
+
+
+def _qos(reliability: str, depth: int = 10):
+    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+    rel = ReliabilityPolicy.RELIABLE if reliability == 'reliable' else \
+        ReliabilityPolicy.BEST_EFFORT
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth, reliability=rel)
+
+
+def publisher(rate: float, count: int, reliability: str) -> None:
+    """Publish ``count`` Imu messages at ``rate`` Hz (0: as fast as possible)."""
+    import rclpy
+    from sensor_msgs.msg import Imu
+    rclpy.init()
+    node = rclpy.create_node('bench_publisher')
+    pub = node.create_publisher(Imu, 'imu/data_raw', _qos(reliability))
+    deadline = time.monotonic() + 20
+    while pub.get_subscription_count() < 1 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    time.sleep(0.5)
+    msg = Imu()
+    msg.header.frame_id = 'imu_link'
+    msg.angular_velocity.z = 0.5
+    t0 = time.perf_counter()
+    for i in range(count):
+        if rate:                      # sleep to the message's slot (bursts within 1 ms)
+            delay = t0 + i / rate - time.perf_counter()
+            if delay > 0.001:
+                time.sleep(delay)
+        ns = time.time_ns()
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(ns, 1_000_000_000)
+        pub.publish(msg)
+    sent = count / (time.perf_counter() - t0)
+    time.sleep(1.0)
+    print(json.dumps({'sent_rate': sent}), flush=True)
+    node.destroy_node()
+    rclpy.try_shutdown()
+
+
+def bare(reliability: str) -> None:
+    """Count Imu messages on EventsExecutor; report count, CPU and latency."""
+    import rclpy
+    from ck_attitude_monitor.ros.node import make_executor
+    from sensor_msgs.msg import Imu
+    rclpy.init()
+    node = rclpy.create_node('bench_bare')
+    lat, state = [], {'first': None, 'last': None, 'cpu0': None}
+
+    def cb(msg):
+        now = time.time_ns()
+        if state['first'] is None:
+            state['first'], state['cpu0'] = now, time.process_time()
+        state['last'] = now
+        lat.append(now - (msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec))
+    node.create_subscription(Imu, 'imu/data_raw', cb, _qos(reliability))
+    ex = make_executor()
+    ex.add_node(node)
+    print('ready', flush=True)
+    while True:
+        ex.spin_once(timeout_sec=0.05)
+        if state['last'] and time.time_ns() - state['last'] > 1.5e9:
+            break
+    cpu = time.process_time() - state['cpu0']
+    print(json.dumps({'count': len(lat), 'cpu_s': cpu, 'latency_ns': _percentiles(lat)}),
+          flush=True)
+
+
+def _percentiles(values: list) -> dict:
+    import numpy as np
+    if not values:
+        return {}
+    arr = np.asarray(values, dtype=float)
+    return {p: float(np.percentile(arr, float(p))) for p in ('50', '99', '99.9')}
+
+
+def _proc_cpu(pid: int) -> float:
+    fields = open(f'/proc/{pid}/stat').read().rsplit(')', 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
+
+
+def _env(domain: int) -> dict:
+    return dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
+                PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get('PYTHONPATH', ''))
+
+
+def run_bare(rate: float, count: int, reliability: str, domain: int) -> dict:
+    env = _env(domain)
+    sub = subprocess.Popen([sys.executable, __file__, '_bare', reliability], env=env,
+                           stdout=subprocess.PIPE, text=True)
+    assert sub.stdout.readline().strip() == 'ready'
+    pub = subprocess.Popen([sys.executable, __file__, '_publisher', str(rate), str(count),
+                            reliability], env=env, stdout=subprocess.PIPE, text=True)
+    sent = json.loads(pub.communicate(timeout=120)[0].strip().split('\n')[-1])['sent_rate']
+    res = json.loads(sub.communicate(timeout=60)[0].strip().split('\n')[-1])
+    return _row(count, sent, res['count'], res['cpu_s'], res['latency_ns'])
+
+
+def _row(count, sent, received, cpu_s, lat) -> dict:
+    return {'sent_rate': sent, 'received_rate': received / count * sent if count else 0.0,
+            'loss_pct': 100.0 * (count - received) / count,
+            'cpu_us_per_msg': 1e6 * cpu_s / max(received, 1),
+            'latency_us': {k: v / 1e3 for k, v in lat.items()}}
+
+
+def run_node(rate: float, count: int, reliability: str, domain: int) -> dict:
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
+    from sensor_msgs.msg import Imu
+    from std_msgs.msg import Float64
+    from ck_attitude_monitor.ros.node import make_executor
+    env = _env(domain)
+    params = ['-p', f'qos_overrides./imu/data_raw.subscription.reliability:={reliability}',
+              '-p', 'qos_overrides./imu/data_raw.subscription.depth:=10',
+              '-p', 'diagnostics_period:=0.25', '-p', 'gyro_noise_density:=0.001']
+    node = subprocess.Popen([sys.executable, '-m', 'ck_attitude_monitor.ros.node', '--ros-args',
+                             *params], env=env, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    ctx = rclpy.context.Context()
+    rclpy.init(context=ctx, domain_id=domain)
+    listener = rclpy.create_node('bench_listener', context=ctx)
+    state = {'stamp': None, 'lat': [], 'accepted': 0}
+
+    def on_imu(msg):
+        state['stamp'] = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+
+    def on_phi2(_msg):
+        if state['stamp'] is not None:
+            state['lat'].append(time.time_ns() - state['stamp'])
+
+    def on_diag(msg):
+        for kv in msg.status[0].values:
+            if kv.key == 'samples accepted':
+                state['accepted'] = int(kv.value)
+    listener.create_subscription(Imu, 'imu/data', on_imu, _qos('reliable', 1000))
+    listener.create_subscription(Float64, 'attitude_monitor/phi2', on_phi2,
+                                 _qos('reliable', 1000))
+    listener.create_subscription(DiagnosticArray, '/diagnostics', on_diag, 10)
+    ex = make_executor(ctx)
+    ex.add_node(listener)
+    try:
+        deadline = time.monotonic() + 30
+        while listener.count_publishers('attitude_monitor/phi2') < 1:
+            ex.spin_once(timeout_sec=0.05)
+            if time.monotonic() > deadline:
+                raise RuntimeError('the node did not start')
+        cpu0 = _proc_cpu(node.pid)
+        pub = subprocess.Popen([sys.executable, __file__, '_publisher', str(rate), str(count),
+                                reliability], env=env, stdout=subprocess.PIPE, text=True)
+        while pub.poll() is None:
+            ex.spin_once(timeout_sec=0.01)
+        sent = json.loads(pub.stdout.read().strip().split('\n')[-1])['sent_rate']
+        settle = time.monotonic() + 1.0
+        while time.monotonic() < settle:
+            ex.spin_once(timeout_sec=0.01)
+        cpu = _proc_cpu(node.pid) - cpu0
+        return _row(count, sent, state['accepted'], cpu, _percentiles(state['lat']))
+    finally:
+        node.send_signal(2)
+        node.wait(timeout=20)
+        ex.shutdown(timeout_sec=1.0)
+        listener.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+
+
+def summarize(rows: list) -> dict:
+    out = {}
+    for key in ('received_rate', 'loss_pct', 'cpu_us_per_msg'):
+        vals = [r[key] for r in rows]
+        out[key] = (statistics.median(vals), min(vals), max(vals))
+    for p in ('50', '99', '99.9'):
+        vals = [r['latency_us'].get(p, float('nan')) for r in rows]
+        out[f'p{p}_us'] = (statistics.median(vals), min(vals), max(vals))
+    return out
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split('\n')[1])
+    parser.add_argument('--rates', type=float, nargs='+', default=[1000, 2000, 5000, 10000, 0])
+    parser.add_argument('--repeat', type=int, default=3)
+    parser.add_argument('--qos', nargs='+', default=['reliable', 'best_effort'])
+    parser.add_argument('--json', help='also write the results here')
+    args = parser.parse_args(argv)
+    domain = 150 + os.getpid() % 50
+    results = []
+    print('| target | QoS | rate (Hz) | received (msg/s) | loss % | CPU us/msg | p50 us | '
+          'p99 us | p99.9 us |')
+    print('|---|---|---|---|---|---|---|---|---|')
+    for reliability in args.qos:
+        for rate in args.rates:
+            count = int(min(MAX_COUNT, rate * DURATION)) if rate else MAX_COUNT
+            for target, fn in (('bare subscriber', run_bare), ('attitude_monitor', run_node)):
+                rows = [fn(rate, count, reliability, domain) for _ in range(args.repeat)]
+                s = summarize(rows)
+                results.append({'target': target, 'qos': reliability, 'rate': rate,
+                                'runs': rows, 'summary': s})
+
+                def cell(key, fmt):
+                    med, lo, hi = s[key]
+                    return f'{med:{fmt}} [{lo:{fmt}}..{hi:{fmt}}]'
+                print(f'| {target} | {reliability} | {rate or "max":g} | '
+                      f'{cell("received_rate", ".0f")} | {cell("loss_pct", ".1f")} | '
+                      f'{cell("cpu_us_per_msg", ".0f")} | {cell("p50_us", ".0f")} | '
+                      f'{cell("p99_us", ".0f")} | {cell("p99.9_us", ".0f")} |', flush=True)
+    if args.json:
+        Path(args.json).write_text(json.dumps(results, indent=1))
+    return 0
+
+
+if __name__ == '__main__':
+    if len(sys.argv) > 1 and sys.argv[1] == '_publisher':
+        publisher(float(sys.argv[2]), int(sys.argv[3]), sys.argv[4])
+    elif len(sys.argv) > 1 and sys.argv[1] == '_bare':
+        bare(sys.argv[2])
+    else:
+        sys.exit(main())
