@@ -226,7 +226,8 @@ def main(argv=None) -> int:
                 def cell(key, fmt):
                     med, lo, hi = s[key]
                     return f'{med:{fmt}} [{lo:{fmt}}..{hi:{fmt}}]'
-                print(f'| {target} | {reliability} | {rate or "max":g} | '
+                label = f'{rate:g}' if rate else 'max'
+                print(f'| {target} | {reliability} | {label} | '
                       f'{cell("received_rate", ".0f")} | {cell("loss_pct", ".1f")} | '
                       f'{cell("cpu_us_per_msg", ".0f")} | {cell("p50_us", ".0f")} | '
                       f'{cell("p99_us", ".0f")} | {cell("p99.9_us", ".0f")} |', flush=True)

@@ -132,22 +132,32 @@ class AttitudeMonitor(Node):
         self._publish(msg)
 
     def _publish(self, msg: Imu) -> None:
+        """Publish the outputs that have subscribers (serialising for nobody costs CPU)."""
+        imu_pub, phi2_pub, bound_pub = self._imu_pub, self._phi2_pub, self._bound_pub
+        want_imu = imu_pub.get_subscription_count() > 0
+        want_phi2 = phi2_pub.get_subscription_count() > 0
+        want_bound = bound_pub.get_subscription_count() > 0
+        if not (want_imu or want_phi2 or want_bound):
+            return
         pred = self.estimator.prediction()
-        out = self._out
-        out.header = msg.header
-        qw, qx, qy, qz = self.estimator.attitude
-        o = out.orientation
-        o.x, o.y, o.z, o.w = qx, qy, qz, qw
-        out.orientation_covariance = pred.covariance
-        out.angular_velocity = msg.angular_velocity
-        out.angular_velocity_covariance = msg.angular_velocity_covariance
-        out.linear_acceleration = msg.linear_acceleration
-        out.linear_acceleration_covariance = msg.linear_acceleration_covariance
-        self._imu_pub.publish(out)
-        self._phi2_msg.data = pred.phi2
-        self._phi2_pub.publish(self._phi2_msg)
-        self._bound_msg.data = pred.bound_deg
-        self._bound_pub.publish(self._bound_msg)
+        if want_imu:
+            out = self._out
+            out.header = msg.header
+            qw, qx, qy, qz = self.estimator.attitude
+            o = out.orientation
+            o.x, o.y, o.z, o.w = qx, qy, qz, qw
+            out.orientation_covariance = pred.covariance
+            out.angular_velocity = msg.angular_velocity
+            out.angular_velocity_covariance = msg.angular_velocity_covariance
+            out.linear_acceleration = msg.linear_acceleration
+            out.linear_acceleration_covariance = msg.linear_acceleration_covariance
+            imu_pub.publish(out)
+        if want_phi2:
+            self._phi2_msg.data = pred.phi2
+            phi2_pub.publish(self._phi2_msg)
+        if want_bound:
+            self._bound_msg.data = pred.bound_deg
+            bound_pub.publish(self._bound_msg)
 
     def _apply_message_covariance(self, cov0: float) -> None:
         """Take K from the driver's rate variance x the measured sample period (1 % hysteresis)."""

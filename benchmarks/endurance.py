@@ -1,0 +1,147 @@
+"""
+Endurance of the node (on demand, not a test).
+
+    python benchmarks/endurance.py [--messages 3600000] [--fuzz 100000]
+
+Soak: ``--messages`` Imu messages (default one hour at 1 kHz) through the node's real callback
+(the function its subscription calls), as fast as it keeps up: resident memory growth after
+warm-up, unit-norm error of the attitude at the end, exact counters, finite outputs. Then a
+seeded fuzz of ``--fuzz`` random messages (finite and non-finite values, random stamp orders),
+after which the node must still answer ``~/reset`` over DDS and publish.
+"""
+
+import argparse
+import json
+import math
+import os
+from pathlib import Path
+import sys
+import time
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+
+import numpy as np  # noqa: E402, I100
+
+
+def rss_mb() -> float:
+    for line in open('/proc/self/status'):
+        if line.startswith('VmRSS:'):
+            return int(line.split()[1]) / 1024
+    return float('nan')
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split('\n')[1])
+    parser.add_argument('--messages', type=int, default=3_600_000)
+    parser.add_argument('--fuzz', type=int, default=100_000)
+    parser.add_argument('--warmup', type=int, default=100_000)
+    parser.add_argument('--json', help='also write the results here')
+    args = parser.parse_args(argv)
+    import rclpy
+    from rclpy.parameter import Parameter
+    from sensor_msgs.msg import Imu
+    from std_msgs.msg import Float64
+    from std_srvs.srv import Trigger
+    from ck_attitude_monitor.ros.node import AttitudeMonitor, make_executor
+    ctx = rclpy.context.Context()
+    rclpy.init(context=ctx, domain_id=190 + os.getpid() % 30)
+    node = AttitudeMonitor(context=ctx, parameter_overrides=[
+        Parameter('gyro_noise_density', value=1e-4)])
+    msg = Imu()
+    msg.header.frame_id = 'imu_link'
+    rng = np.random.default_rng(3)
+    rates = rng.normal(0.0, 1.0, (1000, 3)).tolist()
+    rss, t0 = {}, time.perf_counter()
+    stamp0 = 1_700_000_000 * 1_000_000_000
+    for i in range(args.messages):
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp0 + i * 1_000_000,
+                                                                1_000_000_000)
+        w = rates[i % 1000]
+        msg.angular_velocity.x, msg.angular_velocity.y, msg.angular_velocity.z = w
+        node._on_imu(msg)
+        if i == args.warmup:
+            rss['after_warmup_mb'] = rss_mb()
+        if i and i % 500_000 == 0:
+            print(f'{i} messages, {time.perf_counter() - t0:.0f} s, RSS {rss_mb():.1f} MB',
+                  flush=True)
+    elapsed = time.perf_counter() - t0
+    rss['end_mb'] = rss_mb()
+    q = node.estimator.attitude
+    pred = node.estimator.prediction()
+    health = node.estimator.health
+    soak = {'messages': args.messages, 'seconds': elapsed,
+            'us_per_message': 1e6 * elapsed / args.messages,
+            'rss_growth_after_warmup_mb': rss['end_mb'] - rss.get('after_warmup_mb', rss['end_mb']),
+            'rss_end_mb': rss['end_mb'],
+            'unit_norm_error': abs(math.sqrt(sum(c * c for c in q)) - 1.0),
+            'accepted': health.accepted, 'rejected': sum(health.rejected.values()),
+            'internal_errors': node._internal_errors,
+            'phi2_finite': math.isfinite(pred.phi2), 'bound_finite': math.isfinite(pred.bound_deg),
+            'expected_phi2': 3e-8 * (args.messages - 1) * 1e-3,
+            'phi2': pred.phi2}
+    print(json.dumps(soak), flush=True)
+
+    fuzz_rng = np.random.default_rng(11)
+    specials = [math.nan, math.inf, -math.inf, 1e308, -0.0, 5e-324]
+    stamp = stamp0 + args.messages * 1_000_000
+    for _ in range(args.fuzz):
+        stamp += int(fuzz_rng.integers(-4_000_000, 9_000_000))
+        if fuzz_rng.random() < 0.01:
+            msg.header.stamp.sec, msg.header.stamp.nanosec = 0, 0
+        else:
+            msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(max(stamp, 0), 1_000_000_000)
+        w = fuzz_rng.normal(0.0, 5.0, 3)
+        mask = fuzz_rng.random(3) < 0.02
+        w[mask] = fuzz_rng.choice(specials, int(mask.sum()))
+        msg.angular_velocity.x, msg.angular_velocity.y, msg.angular_velocity.z = map(float, w)
+        msg.angular_velocity_covariance[0] = -1.0 if fuzz_rng.random() < 0.005 else 0.0
+        node._on_imu(msg)
+    after = node.estimator.health
+    processed = after.accepted + sum(after.rejected.values())
+
+    client_node = rclpy.create_node('endurance_client', context=ctx)
+    received = []
+    client_node.create_subscription(Float64, 'attitude_monitor/phi2',
+                                    lambda m: received.append(m.data), 10)
+    client = client_node.create_client(Trigger, 'attitude_monitor/reset')
+    ex = make_executor(ctx)
+    ex.add_node(node)
+    ex.add_node(client_node)
+    deadline = time.monotonic() + 10
+    while not client.service_is_ready() and time.monotonic() < deadline:
+        ex.spin_once(timeout_sec=0.05)
+    future = client.call_async(Trigger.Request())
+    while not future.done() and time.monotonic() < deadline:
+        ex.spin_once(timeout_sec=0.05)
+    reset_ok = future.done() and future.result().success
+    while node._phi2_pub.get_subscription_count() < 1 and time.monotonic() < deadline:
+        ex.spin_once(timeout_sec=0.05)
+    for i in range(5):
+        msg.angular_velocity_covariance[0] = 0.0
+        msg.header.stamp.sec, msg.header.stamp.nanosec = 2_000_000_000 + i, 0
+        msg.angular_velocity.x = msg.angular_velocity.y = msg.angular_velocity.z = 0.1
+        node._on_imu(msg)
+    while len(received) < 5 and time.monotonic() < deadline:
+        ex.spin_once(timeout_sec=0.05)
+    fuzz = {'messages': args.fuzz, 'processed': processed - args.messages,
+            'accepted': after.accepted - health.accepted,
+            'rejected_by_reason': dict(after.rejected), 'gaps': after.gaps,
+            'resets': after.resets, 'internal_errors': node._internal_errors,
+            'reset_service_ok': bool(reset_ok), 'published_after_fuzz': len(received)}
+    print(json.dumps(fuzz), flush=True)
+    if args.json:
+        Path(args.json).write_text(json.dumps({'soak': soak, 'fuzz': fuzz}, indent=1))
+    ex.shutdown(timeout_sec=1.0)
+    ok = (soak['unit_norm_error'] < 1e-12 and soak['accepted'] == args.messages
+          and soak['phi2_finite'] and fuzz['processed'] == args.fuzz and reset_ok
+          and len(received) >= 5 and node._internal_errors == 0)
+    node.destroy_node()
+    client_node.destroy_node()
+    rclpy.try_shutdown(context=ctx)
+    return 0 if ok else 1
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,45 @@
+"""Tiny smoke runs of the benchmarks (they are run on demand; here only that they work)."""
+
+import json
+from pathlib import Path
+import subprocess
+import sys
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def run(script, *args, timeout=240):
+    out = subprocess.run([sys.executable, str(ROOT / 'benchmarks' / script), *args],
+                         capture_output=True, text=True, timeout=timeout)
+    assert out.returncode == 0, out.stdout + out.stderr
+    return out.stdout
+
+
+def test_offline_throughput_smoke(tmp_path):
+    result = tmp_path / 'r.json'
+    run('offline_throughput.py', '--messages', '3000', '--repeat', '1', '--naive-messages',
+        '500', '--json', str(result))
+    data = json.loads(result.read_text())
+    assert data['analyze (single topic)']['messages'] == 3000
+    assert data['(b) mcap iter_messages, no decode']['messages'] == 3000
+    assert set(data['ratios']) == {'analyze / naive', 'analyze / iter_messages',
+                                   'floor / analyze'}
+
+
+def test_endurance_smoke(tmp_path):
+    result = tmp_path / 'e.json'
+    run('endurance.py', '--messages', '3000', '--fuzz', '2000', '--warmup', '1000',
+        '--json', str(result))
+    data = json.loads(result.read_text())
+    assert data['soak']['accepted'] == 3000 and data['soak']['unit_norm_error'] < 1e-12
+    assert data['fuzz']['processed'] == 2000 and data['fuzz']['reset_service_ok']
+
+
+def test_node_throughput_smoke(tmp_path):
+    result = tmp_path / 'n.json'
+    run('node_throughput.py', '--rates', '500', '--repeat', '1', '--qos', 'reliable',
+        '--json', str(result))
+    data = json.loads(result.read_text())
+    assert {r['target'] for r in data} == {'bare subscriber', 'attitude_monitor'}
+    for r in data:
+        assert r['summary']['received_rate'][0] > 0
