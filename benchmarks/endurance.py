@@ -73,7 +73,8 @@ def main(argv=None) -> int:
     health = node.estimator.health
     soak = {'messages': args.messages, 'seconds': elapsed,
             'us_per_message': 1e6 * elapsed / args.messages,
-            'rss_growth_after_warmup_mb': rss['end_mb'] - rss.get('after_warmup_mb', rss['end_mb']),
+            'rss_growth_after_warmup_mb':
+                rss['end_mb'] - rss.get('after_warmup_mb', rss['end_mb']),
             'rss_end_mb': rss['end_mb'],
             'unit_norm_error': abs(math.sqrt(sum(c * c for c in q)) - 1.0),
             'accepted': health.accepted, 'rejected': sum(health.rejected.values()),

@@ -186,7 +186,8 @@ class AttitudeMonitor(Node):
 
     # -- diagnostics, reset, parameters ------------------------------------------------
     def snapshot(self) -> Snapshot:
-        """Return the health snapshot of this instant (for diagnostics and tests).
+        """
+        Return the health snapshot of this instant (for diagnostics and tests).
 
         Staleness is tracked here, not per message: the node-clock time (sim-time aware) of the
         first snapshot that saw new accepted samples; resolution one diagnostics period.
