@@ -64,3 +64,57 @@ def test_bad_params_file_fails_at_start_up_naming_the_parameter(install, tmp_pat
     assert done.returncode == 2
     assert 'gyro_noise_density' in done.stderr
     assert 'Traceback' not in done.stderr
+
+
+def test_installed_node_driven_over_dds(install, domain_id, ros_context):
+    """The installed executable with a params file and a remap, fed and read over DDS."""
+    from conftest import spin_until
+    from rclpy.node import Node
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import Imu
+    from std_msgs.msg import Float64
+    from ck_attitude_monitor.ros.node import make_executor
+    env = sourced_environment(install)
+    env['ROS_DOMAIN_ID'] = str(domain_id)
+    params = install / PACKAGE / 'share' / PACKAGE / 'config' / 'attitude_monitor.yaml'
+    exe = ros2_run_path(env, 'attitude_monitor')
+    proc = subprocess.Popen([str(exe), '--ros-args', '--params-file', str(params),
+                             '-p', 'gyro_noise_density:=0.01', '-r', 'imu/data_raw:=/my_imu'],
+                            env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    io = Node('driver', context=ros_context)
+    pub = io.create_publisher(Imu, '/my_imu', QoSProfile(
+        depth=10, reliability=ReliabilityPolicy.BEST_EFFORT))
+    got = []
+    io.create_subscription(Float64, '/attitude_monitor/phi2', lambda m: got.append(m.data), 100)
+    ex = make_executor(ros_context)
+    ex.add_node(io)
+    try:
+        assert spin_until(ex, lambda: pub.get_subscription_count() >= 1, timeout=30)
+        assert spin_until(ex, lambda: io.count_publishers('/attitude_monitor/phi2') >= 1)
+        msg = Imu()
+        for i in range(40):
+            msg.header.stamp.sec, msg.header.stamp.nanosec = 100, i * 10_000_000
+            pub.publish(msg)
+            spin_until(ex, lambda: len(got) > i - 2, timeout=0.5)
+        assert spin_until(ex, lambda: len(got) >= 30, timeout=10)
+        elapsed = (len(got) - 1) * 0.01                   # paced: at most a few lost
+        assert max(got) == pytest.approx(3e-4 * 0.39, rel=0.2)
+        assert elapsed > 0
+    finally:
+        ex.shutdown(timeout_sec=1.0)
+        io.destroy_node()
+        proc.send_signal(signal.SIGINT)
+        out, _ = proc.communicate(timeout=20)
+    assert proc.returncode == 0, out
+    assert 'Traceback' not in out
+
+
+def test_out_of_range_params_file_fails_naming_the_parameter(install, tmp_path, domain_id):
+    env = sourced_environment(install)
+    env['ROS_DOMAIN_ID'] = str(domain_id)
+    bad = tmp_path / 'bad.yaml'
+    bad.write_text('/**:\n  ros__parameters:\n    bound_probability: 1.5\n')
+    done = subprocess.run([str(ros2_run_path(env, 'attitude_monitor')), '--ros-args',
+                           '--params-file', str(bad)], env=env, capture_output=True, text=True,
+                          timeout=30)
+    assert done.returncode == 2 and 'bound_probability' in done.stderr

@@ -145,3 +145,21 @@ def test_replay_with_clock_and_sim_time(ros_context, domain_id, tmp_path, capsys
         assert first - 1e9 <= now <= last + 1e9          # the node's clock is the bag's clock
     finally:
         listener.close()
+
+
+def test_replay_loop_jumps_back_and_the_node_resets(ros_context, domain_id, tmp_path, capsys):
+    """--loop (twice): the clock jumps back at the restart and the node resets once."""
+    params = bag_parameters('static_white')
+    listener = Listener(ros_context, RELIABLE + [Parameter(k, value=v)
+                                                 for k, v in params.items()])
+    try:
+        proc = replay(BAGS / 'static_white', domain_id, tmp_path, '--fast', '--loop',
+                      '--max-loops', '2')
+        assert spin_until(listener.executor, lambda: listener.processed() >= 8002, timeout=60)
+        out, _ = proc.communicate(timeout=30)
+        assert proc.returncode == 0 and 'published 8002 messages' in out
+        health = listener.node.estimator.health
+        assert health.resets == 1 and health.accepted == 8002
+        assert listener.node.estimator.elapsed == pytest.approx(20.0)
+    finally:
+        listener.close()

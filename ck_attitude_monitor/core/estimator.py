@@ -177,6 +177,8 @@ class _Segment:
 
 _TENSOR_INDEX = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
 _EYE9 = np.eye(3).reshape(1, 9)
+_ZERO33 = np.zeros((3, 3))
+_ZERO33.setflags(write=False)
 
 
 class AttitudeEstimator:
@@ -224,7 +226,10 @@ class AttitudeEstimator:
             pred = self._segment_prediction(old)
             self._offset_m2 += pred[0].m2
             self._offset_m4 += pred[0].m4
-            self._offset_cov = self._offset_cov + pred[2]
+            if pred[2] is None:
+                self._offset_cov = self._offset_cov + (pred[0].phi2 / 3.0) * np.eye(3)
+            else:
+                self._offset_cov = self._offset_cov + pred[2]
             seg_kt = pred[1]
             self._kt_exact = (None if self._kt_exact is None or seg_kt is None
                               else self._kt_exact + seg_kt)
@@ -497,6 +502,8 @@ class AttitudeEstimator:
         if seg.start_ns is None or self._last_ns is None:
             return MotionSummary()
         t = (self._last_ns - seg.start_ns) / NS_PER_S
+        if not model.uses_motion:
+            return MotionSummary(t, 0.0, (0.0, 0.0, 0.0), _ZERO33)
         bias = float(model.rate_noise_power(self.sample_period)) * t
         xx, xy, xz, yy, yz, zz = (acc.value for acc in seg.tensor)
         b = bias / 3.0
@@ -518,9 +525,12 @@ class AttitudeEstimator:
         mom = model.moments(motion, Formula(config.formula), config.order)
         if motion.elapsed == 0.0:
             mom = Moments(0.0, 0.0, config.order)
-        shape = model.covariance_shape(motion)
-        trace = float(np.trace(shape))
-        cov = shape * (mom.phi2 / trace) if trace > 0 else np.zeros((3, 3))
+        if model.uses_motion:
+            shape = model.covariance_shape(motion)
+            trace = float(np.trace(shape))
+            cov = shape * (mom.phi2 / trace) if trace > 0 else np.zeros((3, 3))
+        else:
+            cov = None                        # isotropic: phi2 / 3 on the diagonal
         seg_kt = model.k * motion.elapsed if model.exact_kt() else None
         return mom, seg_kt, cov, model, motion
 
@@ -534,9 +544,16 @@ class AttitudeEstimator:
         valid, reason = model.validity(motion, seg_mom)
         if self._gap_note:
             valid, reason, bound = False, self._gap_note, math.pi
-        cov = self._offset_cov + seg_cov
+        if seg_cov is None:
+            cov = self._offset_cov.ravel().tolist()
+            third = seg_mom.phi2 / 3.0
+            cov[0] += third
+            cov[4] += third
+            cov[8] += third
+        else:
+            cov = (self._offset_cov + seg_cov).ravel().tolist()
         return Prediction(self.elapsed, model.k, model.period, mom.m2, mom.m4, mom.phi2,
-                          bound, law, bool(valid), reason, tuple(cov.ravel().tolist()))
+                          bound, law, bool(valid), reason, tuple(cov))
 
 
 def _rotate(q: tuple, x: float, y: float, z: float) -> tuple:

@@ -19,11 +19,12 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy)
 from rclpy.qos_overriding_options import QoSOverridingOptions
+from rclpy.serialization import serialize_message
 from sensor_msgs.msg import Imu
 from std_msgs.msg import Float64
 from std_srvs.srv import Trigger
 
-from .convert import stamp_to_ns
+from .convert import float64_bytes, imu_view, ImuView
 from .diagnostics import diagnostic_array
 from .. import params
 from ..core.errors import ParameterError
@@ -83,14 +84,11 @@ class AttitudeMonitor(Node):
         self._accepted_seen = 0
         self._internal_errors = 0
         self._last_log = {}
-        self._out = Imu()
-        self._phi2_msg = Float64()
-        self._bound_msg = Float64()
         self._covariance_k: Optional[float] = None
 
         self._sub = self.create_subscription(
-            Imu, INPUT_TOPIC, self._on_imu, sensor_data_qos(),
-            qos_overriding_options=QoSOverridingOptions.with_default_policies())
+            Imu, INPUT_TOPIC, self._on_raw, sensor_data_qos(),
+            qos_overriding_options=QoSOverridingOptions.with_default_policies(), raw=True)
         self._imu_pub = self.create_publisher(
             Imu, OUTPUT_TOPIC, QoSProfile(depth=10),
             qos_overriding_options=QoSOverridingOptions.with_default_policies())
@@ -105,24 +103,28 @@ class AttitudeMonitor(Node):
         self.get_logger().info(f'started: {settings}')
 
     # -- input -------------------------------------------------------------------------
-    def _on_imu(self, msg: Imu) -> None:
+    def _on_raw(self, data: bytes) -> None:
+        """Handle a serialized Imu (the subscription callback); never raises."""
         try:
-            self._process(msg)
+            self._process(imu_view(data))
         except Exception as exc:  # the callback must never raise into the executor
             self._internal_errors += 1
             self._throttled('internal', f'internal error on an Imu message: {exc!r}', error=True)
 
-    def _process(self, msg: Imu) -> None:
-        w = msg.angular_velocity
-        cov0 = msg.angular_velocity_covariance[0]
+    def _on_imu(self, msg: Imu) -> None:
+        """Process a deserialized Imu (tests, tools): serialized and handled as received."""
+        self._on_raw(serialize_message(msg))
+
+    def _process(self, msg: ImuView) -> None:
         est = self.estimator
-        reason = est.add_sample(stamp_to_ns(msg.header.stamp), w.x, w.y, w.z, cov0 != -1.0)
+        cov0 = msg.cov0
+        reason = est.add_sample(msg.stamp_ns, msg.wx, msg.wy, msg.wz, cov0 != -1.0)
         if reason is not None:
             self._throttled(reason.value, f'rejected an Imu sample: {reason.value} '
-                            f'(stamp {msg.header.stamp.sec}.{msg.header.stamp.nanosec:09d}, '
-                            f'rate ({w.x}, {w.y}, {w.z}))')
+                            f'(stamp {msg.sec}.{msg.nanosec:09d}, '
+                            f'rate ({msg.wx}, {msg.wy}, {msg.wz}))')
             return
-        self._frame_id = msg.header.frame_id
+        self._frame_id = msg.frame_id
         if self._values['use_message_covariance'] and cov0 > 0.0:
             self._apply_message_covariance(cov0)
         self._accepted_since_publish += 1
@@ -131,8 +133,8 @@ class AttitudeMonitor(Node):
         self._accepted_since_publish = 0
         self._publish(msg)
 
-    def _publish(self, msg: Imu) -> None:
-        """Publish the outputs that have subscribers (serialising for nobody costs CPU)."""
+    def _publish(self, msg: ImuView) -> None:
+        """Publish the outputs that have subscribers, as serialized messages."""
         imu_pub, phi2_pub, bound_pub = self._imu_pub, self._phi2_pub, self._bound_pub
         want_imu = imu_pub.get_subscription_count() > 0
         want_phi2 = phi2_pub.get_subscription_count() > 0
@@ -141,23 +143,12 @@ class AttitudeMonitor(Node):
             return
         pred = self.estimator.prediction()
         if want_imu:
-            out = self._out
-            out.header = msg.header
             qw, qx, qy, qz = self.estimator.attitude
-            o = out.orientation
-            o.x, o.y, o.z, o.w = qx, qy, qz, qw
-            out.orientation_covariance = pred.covariance
-            out.angular_velocity = msg.angular_velocity
-            out.angular_velocity_covariance = msg.angular_velocity_covariance
-            out.linear_acceleration = msg.linear_acceleration
-            out.linear_acceleration_covariance = msg.linear_acceleration_covariance
-            imu_pub.publish(out)
+            imu_pub.publish(msg.orientation_replaced((qx, qy, qz, qw), pred.covariance))
         if want_phi2:
-            self._phi2_msg.data = pred.phi2
-            phi2_pub.publish(self._phi2_msg)
+            phi2_pub.publish(float64_bytes(pred.phi2))
         if want_bound:
-            self._bound_msg.data = pred.bound_deg
-            bound_pub.publish(self._bound_msg)
+            bound_pub.publish(float64_bytes(pred.bound_deg))
 
     def _apply_message_covariance(self, cov0: float) -> None:
         """Take K from the driver's rate variance x the measured sample period (1 % hysteresis)."""
