@@ -49,6 +49,13 @@ def main(argv=None) -> int:
     rclpy.init(context=ctx, domain_id=190 + os.getpid() % 30)
     node = AttitudeMonitor(context=ctx, parameter_overrides=[
         Parameter('gyro_noise_density', value=1e-4)])
+    sink = rclpy.create_node('endurance_sink', context=ctx)    # outputs are really published
+    for topic, kind in (('imu/data', Imu), ('attitude_monitor/phi2', Float64),
+                        ('attitude_monitor/bound_deg', Float64)):
+        sink.create_subscription(kind, topic, lambda m: None, 10)
+    deadline = time.monotonic() + 10
+    while node._bound_pub.get_subscription_count() < 1 and time.monotonic() < deadline:
+        time.sleep(0.01)
     msg = Imu()
     msg.header.frame_id = 'imu_link'
     rng = np.random.default_rng(3)
@@ -84,6 +91,7 @@ def main(argv=None) -> int:
             'phi2': pred.phi2}
     print(json.dumps(soak), flush=True)
 
+    accepted_before = health.accepted
     fuzz_rng = np.random.default_rng(11)
     specials = [math.nan, math.inf, -math.inf, 1e308, -0.0, 5e-324]
     stamp = stamp0 + args.messages * 1_000_000
@@ -127,7 +135,7 @@ def main(argv=None) -> int:
     while len(received) < 5 and time.monotonic() < deadline:
         ex.spin_once(timeout_sec=0.05)
     fuzz = {'messages': args.fuzz, 'processed': processed - args.messages,
-            'accepted': after.accepted - health.accepted,
+            'accepted': after.accepted - accepted_before,
             'rejected_by_reason': dict(after.rejected), 'gaps': after.gaps,
             'resets': after.resets, 'internal_errors': node._internal_errors,
             'reset_service_ok': bool(reset_ok), 'published_after_fuzz': len(received)}
@@ -140,6 +148,7 @@ def main(argv=None) -> int:
           and len(received) >= 5 and node._internal_errors == 0)
     node.destroy_node()
     client_node.destroy_node()
+    sink.destroy_node()
     rclpy.try_shutdown(context=ctx)
     return 0 if ok else 1
 
