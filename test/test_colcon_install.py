@@ -53,16 +53,21 @@ def test_ros2_run_path_starts_and_stops_cleanly(install, domain_id, sig):
     assert 'Traceback' not in output
 
 
-def test_bad_params_file_fails_at_start_up_naming_the_parameter(install, tmp_path, domain_id):
+@pytest.mark.parametrize('line,name', [('gyro_noise_density: "high"', 'gyro_noise_density'),
+                                       ('bound_probability: 1.5', 'bound_probability'),
+                                       ('noise_model: "pink"', 'noise_model')])
+def test_bad_params_file_fails_at_start_up_naming_the_parameter(install, tmp_path, domain_id,
+                                                                line, name):
+    """A wrong type, a value out of range, an unknown choice: exit 2 naming the parameter."""
     env = sourced_environment(install)
     env['ROS_DOMAIN_ID'] = str(domain_id)
     bad = tmp_path / 'bad.yaml'
-    bad.write_text('/**:\n  ros__parameters:\n    gyro_noise_density: "high"\n')
-    exe = ros2_run_path(env, 'attitude_monitor')
-    done = subprocess.run([str(exe), '--ros-args', '--params-file', str(bad)], env=env,
-                          capture_output=True, text=True, timeout=30)
+    bad.write_text(f'/**:\n  ros__parameters:\n    {line}\n')
+    done = subprocess.run([str(ros2_run_path(env, 'attitude_monitor')), '--ros-args',
+                           '--params-file', str(bad)], env=env, capture_output=True, text=True,
+                          timeout=30)
     assert done.returncode == 2
-    assert 'gyro_noise_density' in done.stderr
+    assert name in done.stderr
     assert 'Traceback' not in done.stderr
 
 
@@ -107,14 +112,3 @@ def test_installed_node_driven_over_dds(install, domain_id, ros_context):
         out, _ = proc.communicate(timeout=20)
     assert proc.returncode == 0, out
     assert 'Traceback' not in out
-
-
-def test_out_of_range_params_file_fails_naming_the_parameter(install, tmp_path, domain_id):
-    env = sourced_environment(install)
-    env['ROS_DOMAIN_ID'] = str(domain_id)
-    bad = tmp_path / 'bad.yaml'
-    bad.write_text('/**:\n  ros__parameters:\n    bound_probability: 1.5\n')
-    done = subprocess.run([str(ros2_run_path(env, 'attitude_monitor')), '--ros-args',
-                           '--params-file', str(bad)], env=env, capture_output=True, text=True,
-                          timeout=30)
-    assert done.returncode == 2 and 'bound_probability' in done.stderr
