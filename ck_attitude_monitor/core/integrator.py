@@ -108,6 +108,40 @@ def magnus4_rotvec(times: Sequence, rates: Sequence, start: int):
             half * (az + bz) + k * (ax * by - ay * bx))
 
 
+def magnus4_pair_batch(times: Sequence[np.ndarray], rates: np.ndarray) -> tuple:
+    """
+    Batch form of :func:`magnus4_rotvec` for the two steps of each window ``n-3 .. n``.
+
+    The committed step over ``[t1, t2]`` and the provisional step over ``[t2, t3]`` share the
+    window's Lagrange denominators (same formula, computed once).
+
+    :param times: four ``(B,)`` arrays, seconds from the window's first sample.
+    :param rates: ``(4, 3, B)`` rates of the window's samples.
+    :returns: ``(theta_commit, theta_provisional)``, each a 3-tuple of ``(B,)`` arrays.
+    """
+    t0, t1, t2, t3 = times
+    d01, d02, d03 = t0 - t1, t0 - t2, t0 - t3
+    d12, d13, d23 = t1 - t2, t1 - t3, t2 - t3
+    inv = 1.0 / np.stack([d01 * d02 * d03, -(d01 * d12 * d13), d02 * d12 * d23,
+                          -(d03 * d13 * d23)])
+    steps = []
+    for a, h in ((t1, t2 - t1), (t2, t3 - t2)):
+        nodes = []
+        for offset in (0.5 - _GAUSS_OFFSET, 0.5 + _GAUSS_OFFSET):
+            tau = a + offset * h
+            e0, e1, e2, e3 = tau - t0, tau - t1, tau - t2, tau - t3
+            p01, p23 = e0 * e1, e2 * e3
+            weights = np.stack([e1 * p23, e0 * p23, p01 * e3, p01 * e2]) * inv
+            nodes.append(np.einsum('kb,kcb->cb', weights, rates))
+        (ax, ay, az), (bx, by, bz) = nodes
+        half = 0.5 * h
+        k = _MAGNUS_COMMUTATOR * h * h
+        steps.append((half * (ax + bx) + k * (ay * bz - az * by),
+                      half * (ay + by) + k * (az * bx - ax * bz),
+                      half * (az + bz) + k * (ax * by - ay * bx)))
+    return steps[0], steps[1]
+
+
 def quat_cumprod(q0: Sequence[float], dq: np.ndarray) -> np.ndarray:
     """
     Inclusive product scan ``out[i] = q0 (x) dq[0] (x) ... (x) dq[i]``, vectorised in blocks.
@@ -120,32 +154,28 @@ def quat_cumprod(q0: Sequence[float], dq: np.ndarray) -> np.ndarray:
     if n == 0:
         return np.empty((0, 4))
     nb = -(-n // _SCAN_BLOCK)
-    padded = np.zeros((nb * _SCAN_BLOCK, 4))
-    padded[:, 0] = 1.0
-    padded[:n] = dq
-    seg = padded.reshape(nb, _SCAN_BLOCK, 4)
-    scanned = np.empty_like(seg)
+    buf = np.empty((nb * _SCAN_BLOCK, 4))              # one buffer, scanned in place
+    buf[:n] = dq
+    buf[n:] = (1.0, 0.0, 0.0, 0.0)
+    seg = buf.reshape(nb, _SCAN_BLOCK, 4)
     for g in range(0, nb, _SCAN_GROUP):
         blk = np.ascontiguousarray(seg[g:g + _SCAN_GROUP].transpose(2, 1, 0))  # (4, 64, G)
-        res = np.empty_like(blk)
-        rw, rx, ry, rz = res
         bw, bx, by, bz = blk
-        w, x, y, z = rw[0], rx[0], ry[0], rz[0] = bw[0], bx[0], by[0], bz[0]
+        w, x, y, z = bw[0], bx[0], by[0], bz[0]
         for i in range(1, _SCAN_BLOCK):
             w, x, y, z = quat_mul_c(w, x, y, z, bw[i], bx[i], by[i], bz[i])
-            rw[i], rx[i], ry[i], rz[i] = w, x, y, z
-        scanned[g:g + _SCAN_GROUP] = res.transpose(2, 1, 0)
+            bw[i], bx[i], by[i], bz[i] = w, x, y, z
+        seg[g:g + _SCAN_GROUP] = blk.transpose(2, 1, 0)
     first = np.asarray(q0, dtype=float)[None, :]
-    prefix = first if nb == 1 else np.vstack([first, quat_cumprod(q0, scanned[:-1, -1])])
-    out = np.empty((nb, _SCAN_BLOCK, 4))
+    prefix = first if nb == 1 else np.vstack([first, quat_cumprod(q0, seg[:-1, -1].copy())])
     for g in range(0, nb, _SCAN_GROUP):
-        p = prefix[g:g + _SCAN_GROUP].T[:, :, None]           # (4, G, 1)
-        s = scanned[g:g + _SCAN_GROUP].transpose(2, 0, 1)    # (4, G, 64)
-        prod = quat_mul_c(*p, *s)
-        for c in range(4):
-            out[g:g + _SCAN_GROUP, :, c] = prod[c]
-    out = out.reshape(-1, 4)[:n]
-    return out / np.sqrt(np.einsum('ij,ij->i', out, out))[:, None]
+        p = prefix[g:g + _SCAN_GROUP]
+        part = seg[g:g + _SCAN_GROUP]
+        prod = quat_mul_c(*(p[:, None, c] for c in range(4)), *(part[..., c] for c in range(4)))
+        part[...] = np.stack(prod, axis=-1)
+    buf = buf[:n]
+    buf /= np.sqrt(np.einsum('ij,ij->i', buf, buf))[:, None]
+    return buf
 
 
 class AttitudeIntegrator:
@@ -269,14 +299,14 @@ class AttitudeIntegrator:
         n = len(stamps_ns)
         commit = np.empty((n, 4))
         prov = np.empty((n, 4))
+        rates_t = np.ascontiguousarray(all_w.T)                   # (3, n + 3)
         for a in range(0, n, _BATCH_BLOCK):           # blocks that stay in cache
             b = min(n, a + _BATCH_BLOCK)
             base = all_t[a:b]
             times = [(all_t[a + i:b + i] - base) / NS_PER_S for i in range(4)]
-            wins = [tuple(all_w[a + i:b + i, c] for c in range(3)) for i in range(4)]
-            for target, start in ((commit, 1), (prov, 2)):
-                parts = exp_rotvec_c(*magnus4_rotvec(times, wins, start), xp=np)
-                for c, part in enumerate(parts):
+            window = np.stack([rates_t[:, a + i:b + i] for i in range(4)])   # (4, 3, B)
+            for target, theta in zip((commit, prov), magnus4_pair_batch(times, window)):
+                for c, part in enumerate(exp_rotvec_c(*theta, xp=np)):
                     target[a:b, c] = part
         committed = quat_cumprod(self._committed, commit)
         out = np.stack(quat_mul_c(*committed.T, *prov.T), axis=-1)
