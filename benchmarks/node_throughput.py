@@ -27,6 +27,16 @@ os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 
 DURATION = 2.0
 MAX_COUNT = 30_000
+#: CPU pinning (``--pin``): the process under test gets its own core, the publisher and the
+#: listener share the other, so that the measured CPU and loss are the subject's.
+SUBJECT_CPU, HARNESS_CPU = 1, 0
+PIN = {'enabled': False}
+
+
+def _pinned(cpu: int):
+    if not PIN['enabled'] or not hasattr(os, 'sched_setaffinity'):
+        return None
+    return lambda: os.sched_setaffinity(0, {cpu})
 
 
 def _qos(reliability: str, depth: int = 10):
@@ -115,10 +125,11 @@ def _env(domain: int) -> dict:
 def run_bare(rate: float, count: int, reliability: str, domain: int) -> dict:
     env = _env(domain)
     sub = subprocess.Popen([sys.executable, __file__, '_bare', reliability], env=env,
-                           stdout=subprocess.PIPE, text=True)
+                           stdout=subprocess.PIPE, text=True, preexec_fn=_pinned(SUBJECT_CPU))
     assert sub.stdout.readline().strip() == 'ready'
     pub = subprocess.Popen([sys.executable, __file__, '_publisher', str(rate), str(count),
-                            reliability], env=env, stdout=subprocess.PIPE, text=True)
+                            reliability], env=env, stdout=subprocess.PIPE, text=True,
+                           preexec_fn=_pinned(HARNESS_CPU))
     sent = json.loads(pub.communicate(timeout=120)[0].strip().split('\n')[-1])['sent_rate']
     res = json.loads(sub.communicate(timeout=60)[0].strip().split('\n')[-1])
     return _row(count, sent, res['count'], res['cpu_s'], res['latency_ns'])
@@ -143,7 +154,7 @@ def run_node(rate: float, count: int, reliability: str, domain: int) -> dict:
               '-p', 'diagnostics_period:=0.25', '-p', 'gyro_noise_density:=0.001']
     node = subprocess.Popen([sys.executable, '-m', 'ck_attitude_monitor.ros.node', '--ros-args',
                              *params], env=env, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL)
+                            stderr=subprocess.DEVNULL, preexec_fn=_pinned(SUBJECT_CPU))
     ctx = rclpy.context.Context()
     rclpy.init(context=ctx, domain_id=domain)
     listener = rclpy.create_node('bench_listener', context=ctx)
@@ -174,7 +185,8 @@ def run_node(rate: float, count: int, reliability: str, domain: int) -> dict:
                 raise RuntimeError('the node did not start')
         cpu0 = _proc_cpu(node.pid)
         pub = subprocess.Popen([sys.executable, __file__, '_publisher', str(rate), str(count),
-                                reliability], env=env, stdout=subprocess.PIPE, text=True)
+                                reliability], env=env, stdout=subprocess.PIPE, text=True,
+                               preexec_fn=_pinned(HARNESS_CPU))
         while pub.poll() is None:
             ex.spin_once(timeout_sec=0.01)
         sent = json.loads(pub.stdout.read().strip().split('\n')[-1])['sent_rate']
@@ -208,7 +220,12 @@ def main(argv=None) -> int:
     parser.add_argument('--repeat', type=int, default=3)
     parser.add_argument('--qos', nargs='+', default=['reliable', 'best_effort'])
     parser.add_argument('--json', help='also write the results here')
+    parser.add_argument('--pin', action='store_true',
+                        help='pin the subject to CPU 1, publisher and listener to CPU 0')
     args = parser.parse_args(argv)
+    PIN['enabled'] = args.pin
+    if args.pin and hasattr(os, 'sched_setaffinity'):
+        os.sched_setaffinity(0, {HARNESS_CPU})
     domain = 150 + os.getpid() % 50
     results = []
     print('| target | QoS | rate (Hz) | received (msg/s) | loss % | CPU us/msg | p50 us | '
