@@ -24,7 +24,7 @@ Rules (documented in the README):
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 import enum
 import math
 from typing import Optional
@@ -360,8 +360,8 @@ class AttitudeEstimator:
                     parts.append(self._scalar_one(stop, stamps_ns, rates))
                 pos = stop + 1
                 continue
-            stop, event = self._span_end(stamps_ns[pos:], static[pos:])
-            parts.append(self._run_span(pos, pos + stop, stamps_ns, rates, static))
+            stop, event, prev = self._span_end(stamps_ns[pos:], static[pos:])
+            parts.append(self._run_span(pos, pos + stop, stamps_ns, rates, static, prev[:stop]))
             pos += stop
             if event:
                 parts.append(self._scalar_one(pos, stamps_ns, rates))
@@ -396,22 +396,27 @@ class AttitudeEstimator:
                            np.array([pred.covariance]))
 
     def _span_end(self, stamps: np.ndarray, static: np.ndarray) -> tuple:
-        """Length of the leading span free of events, and whether an event ends it."""
+        """
+        Length of the leading span free of events, whether an event ends it, and ``prev``.
+
+        ``prev[i]`` is the last accepted stamp before sample i (the running maximum of the
+        order-valid stamps), valid up to the first event.
+        """
         cand = static < 0
         masked = np.where(cand, stamps, np.iinfo(np.int64).min)
         prev = np.maximum.accumulate(np.concatenate([[self._last_ns], masked]))[:-1]
         jump = cand & ((prev - stamps) > self.config.backward_jump_reset * NS_PER_S)
         gap = cand & ((stamps - prev) > self.config.max_gap * NS_PER_S)
         events = np.flatnonzero(jump | gap)
-        return (int(events[0]), True) if events.size else (len(stamps), False)
+        if events.size:
+            return int(events[0]), True, prev
+        return len(stamps), False, prev
 
     def _run_span(self, a: int, b: int, stamps: np.ndarray, rates: np.ndarray,
-                  static: np.ndarray):
+                  static: np.ndarray, prev: np.ndarray):
         codes = static[a:b].copy()
         st_all = stamps[a:b]
         cand = codes < 0
-        masked = np.where(cand, st_all, np.iinfo(np.int64).min)
-        prev = np.maximum.accumulate(np.concatenate([[self._last_ns], masked]))[:-1]
         order = list(Reject)
         codes[cand & (st_all == prev)] = order.index(Reject.DUPLICATE_STAMP)
         codes[cand & (st_all < prev)] = order.index(Reject.BACKWARD_STAMP)
@@ -565,13 +570,6 @@ def _rotate(q: tuple, x: float, y: float, z: float) -> tuple:
     return (x + w * tx + b * tz - c * ty,
             y + w * ty + c * tx - a * tz,
             z + w * tz + a * ty - b * tx)
-
-
-def config_from_mapping(values: dict,
-                        base: EstimatorConfig = EstimatorConfig()) -> EstimatorConfig:
-    """Build a validated config from a mapping of parameter names (others ignored)."""
-    known = {k: v for k, v in values.items() if k in EstimatorConfig.__dataclass_fields__}
-    return replace(base, **known)
 
 
 @dataclass
