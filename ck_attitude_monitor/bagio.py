@@ -243,12 +243,17 @@ class Channel:
 
     def offered_qos(self) -> list:
         """Return the offered QoS profiles (parsed YAML), or []."""
-        text = self.metadata.get('offered_qos_profiles', '')
-        try:
-            value = yaml.safe_load(text) if text else []
-        except yaml.YAMLError:
-            return []
-        return value if isinstance(value, list) else []
+        return offered_qos(self.metadata)
+
+
+def offered_qos(channel_metadata: dict) -> list:
+    """Parse a channel's ``offered_qos_profiles`` metadata; [] when missing or malformed."""
+    text = channel_metadata.get('offered_qos_profiles', '')
+    try:
+        value = yaml.safe_load(text) if text else []
+    except yaml.YAMLError:
+        return []
+    return value if isinstance(value, list) else []
 
 
 @dataclass

@@ -22,7 +22,7 @@ from rosgraph_msgs.msg import Clock
 import yaml
 
 from .convert import ns_to_stamp
-from ..bagio import resolve_mcap_files
+from ..bagio import offered_qos, resolve_mcap_files
 from ..core.errors import BagError
 
 _RELIABILITY = {'reliable': ReliabilityPolicy.RELIABLE,
@@ -106,12 +106,7 @@ def _channels(files: list) -> dict:
                 raise BagError(f'{path}: no summary (truncated?); replay needs an indexed file')
             for ch in summary.channels.values():
                 schema = summary.schemas.get(ch.schema_id)
-                text = ch.metadata.get('offered_qos_profiles', '')
-                try:
-                    profiles = yaml.safe_load(text) or [] if text else []
-                except yaml.YAMLError:
-                    profiles = []
-                out[ch.topic] = (schema.name if schema else '', profiles)
+                out[ch.topic] = (schema.name if schema else '', offered_qos(ch.metadata))
     return out
 
 
