@@ -121,13 +121,6 @@ def encode_float64(values: np.ndarray) -> np.ndarray:
     return out
 
 
-def decode_float64(raw: bytes) -> float:
-    """Deserialize one std_msgs/Float64."""
-    if len(raw) != FLOAT64_SIZE or raw[:4] != ENCAPSULATION:
-        raise BagError(f'not a std_msgs/Float64 CDR message ({len(raw)} bytes)')
-    return float(np.frombuffer(raw, '<f8', 1, 4)[0])
-
-
 class _Writer:
     """Minimal CDR writer (little endian) for messages with strings and sequences."""
 

@@ -36,10 +36,6 @@ class Motion:
         """``int_0^t omega_body dt`` ``(N, 3)``, rad."""
         raise NotImplementedError
 
-    def describe(self) -> dict:
-        """Parameters for bag metadata."""
-        return {'motion': self.name, **dict(vars(self))}
-
 
 @dataclass
 class PlanarMotion(Motion):

@@ -48,9 +48,6 @@ SIGMA_3 = np.array([[1, 0], [0, -1]], dtype=complex)
 PAULI = (SIGMA_1, SIGMA_2, SIGMA_3)
 IDENTITY_2 = np.eye(2, dtype=complex)
 
-#: Index of the scalar part in the internal quaternion layout.
-QUAT_W = 0
-
 
 def ns_to_s(dt_ns: int) -> float:
     """Convert a stamp difference in integer nanoseconds to seconds."""
