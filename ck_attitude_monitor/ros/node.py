@@ -27,6 +27,7 @@ from std_srvs.srv import Trigger
 from .convert import float64_bytes, imu_view, ImuView
 from .diagnostics import diagnostic_array
 from .. import params
+from ..core import exact_law
 from ..core.errors import ParameterError
 from ..core.estimator import AttitudeEstimator, EstimatorConfig
 from ..health import Snapshot
@@ -38,6 +39,16 @@ _NOISE_KEYS = ('noise_model', 'gyro_noise_density', 'angle_noise_stddev',
                'differentiation_time', 'formula', 'order', 'bound_probability', 'max_gap',
                'max_rate', 'backward_jump_reset', 'gap_policy')
 _LOG_THROTTLE_S = 5.0
+
+
+def _prepare_bound_table(probability: float) -> None:
+    """
+    Load (or, for an unusual probability, build: ~1 s) the exact-law quantile table now.
+
+    Done at start-up and on a parameter change so that the first Imu callback after it does
+    not stall on it.
+    """
+    exact_law.quantile_psi_fast(probability, 1.0)
 
 
 def sensor_data_qos() -> QoSProfile:
@@ -78,6 +89,7 @@ class AttitudeMonitor(Node):
         if problem:
             raise ParameterError(f'invalid parameter: {problem}')
         self.estimator = AttitudeEstimator(params.estimator_config(self._values))
+        _prepare_bound_table(self._values['bound_probability'])
         self._frame_id = ''
         self._accepted_since_publish = 0
         self._last_valid_input: Optional[int] = None    # node clock (sim time aware), ns
@@ -225,6 +237,8 @@ class AttitudeMonitor(Node):
             self.get_logger().warning(f'parameter change rejected: {problem}')
             return SetParametersResult(successful=False, reason=problem)
         old_period = self._values['diagnostics_period']
+        if new_values['bound_probability'] != self._values['bound_probability']:
+            _prepare_bound_table(new_values['bound_probability'])
         self._values = new_values
         if any(new_values[k] != getattr(self.estimator.config, k) for k in _NOISE_KEYS):
             self.estimator.set_config(config)
