@@ -4,8 +4,10 @@ import math
 
 from ck_attitude_monitor import baselines
 from ck_attitude_monitor.core.errors import InputError
-from ck_attitude_monitor.core.integrator import AttitudeIntegrator, integrate, RateSemantics
-from ck_attitude_monitor.core.su2 import error_operator, su2_angle
+from ck_attitude_monitor.core.integrator import (AttitudeIntegrator, integrate, quat_cumprod,
+                                                 RateSemantics)
+from ck_attitude_monitor.core.su2 import (error_operator, exp_rotvec_c, exp_rotvec_into, quat_mul,
+                                          su2_angle)
 from ck_attitude_monitor.synth import ConingMotion, Stamps
 import numpy as np
 import pytest
@@ -60,6 +62,41 @@ def test_batch_equals_streaming_and_chunking(rng, semantics):
     cuts = [0, 1, 2, 3, 5, 9, 200, 201, 777, len(stamps)]
     mixed = [it.update_many(stamps[a:b], rates[a:b]) for a, b in zip(cuts, cuts[1:])]
     np.testing.assert_allclose(np.vstack(mixed), batch, atol=1e-14, rtol=0)
+
+
+def test_batch_uniform_fast_path_equals_streaming(rng):
+    """Blocks with exactly uniform spacing use scalar weights; mixed with jittered blocks."""
+    n = 20_000
+    steps = np.full(n - 1, 1_000_000, dtype=np.int64)
+    steps[12_000:] += rng.integers(-200_000, 200_000, n - 12_001)      # jittered tail
+    stamps = 10**9 + np.concatenate([[0], np.cumsum(steps)])
+    rates = rng.normal(0.0, 1.5, (n, 3))       # both branches of the exponential
+    batch = integrate(stamps, rates)
+    it = AttitudeIntegrator()
+    stream = np.array([it.update(s, *w) for s, w in zip(stamps, rates)])
+    np.testing.assert_allclose(batch, stream, atol=1e-13, rtol=0)
+
+
+def test_array_exponential_matches_the_scalar_one(rng):
+    theta = np.vstack([rng.normal(0, 1e-4, (50, 3)), rng.normal(0, 1.0, (50, 3)),
+                       np.zeros((1, 3))])
+    for part in (theta[:50], theta[50:100], theta):
+        out = np.empty((len(part), 4))
+        exp_rotvec_into(part[:, 0], part[:, 1], part[:, 2], out=out)
+        expect = np.array([exp_rotvec_c(*t) for t in part])
+        np.testing.assert_allclose(out, expect, atol=1e-16, rtol=1e-15)
+
+
+def test_complex_pair_scan_equals_sequential_products(rng):
+    dq = rng.normal(size=(1000, 4))
+    dq /= np.linalg.norm(dq, axis=1, keepdims=True)
+    q0 = (0.5, 0.5, 0.5, 0.5)
+    expect, q = [], np.array(q0)
+    for d in dq:
+        q = quat_mul(q, d)
+        expect.append(q)
+    for n in (1, 63, 64, 65, 1000):
+        np.testing.assert_allclose(quat_cumprod(q0, dq[:n]), np.array(expect[:n]), atol=1e-13)
 
 
 def test_interval_semantics_is_the_product_of_measured_increments():

@@ -34,12 +34,11 @@ import numpy as np
 
 from .conventions import NS_PER_S
 from .errors import InputError
-from .su2 import exp_rotvec_c, quat_mul_c
+from .su2 import exp_rotvec_c, exp_rotvec_into, pair_mul, pair_mul_into, quat_mul_c
 
 _GAUSS_OFFSET = math.sqrt(3.0) / 6.0
 _MAGNUS_COMMUTATOR = math.sqrt(3.0) / 12.0
 _SCAN_BLOCK = 64
-_SCAN_GROUP = 1024
 _BATCH_BLOCK = 8192
 
 
@@ -80,102 +79,111 @@ def _lagrange_weights(times: Sequence, taus: Sequence) -> list:
     return out
 
 
-def magnus4_rotvec(times: Sequence, rates: Sequence, start: int):
+def _startup_rotvec(times: Sequence, rates: Sequence, start: int):
     """
-    Rotation vector of the fourth-order Magnus step over ``[times[start], times[start+1]]``.
+    Magnus step over ``[times[start], times[start+1]]`` of a short start-up window (2-3 samples).
 
-    :param times: window sample times in seconds (floats or arrays), 2 to 4 of them.
-    :param rates: matching rates, each a 3-tuple of components (floats or arrays).
-    :param start: index in the window of the interval's first sample.
-    :returns: ``(tx, ty, tz)`` of ``h/2 (w- + w+) + sqrt(3)/12 h^2 (w- x w+)``.
+    Same step as :func:`magnus4_theta` with the rates at the Gauss nodes taken from the
+    polynomial through the samples available so far (linear, then quadratic).
     """
     a = times[start]
     h = times[start + 1] - a
     rel = [t - a for t in times]
     lo, hi = _lagrange_weights(rel, ((0.5 - _GAUSS_OFFSET) * h, (0.5 + _GAUSS_OFFSET) * h))
+    half = 0.5 * h
+    k = _MAGNUS_COMMUTATOR * h
+    return magnus4_theta([half * (x + y) for x, y in zip(lo, hi)],
+                         [k * (y - x) for x, y in zip(lo, hi)], rates)
+
+
+def magnus4_weights(h0, h1, h2, start: int) -> tuple:
+    """
+    Weights of the Magnus step over interval ``start`` (0, 1, 2) of a four-sample window.
+
+    The window's samples are ``h0``, ``h1``, ``h2`` seconds apart (floats or arrays). With
+    ``w-+`` the cubic's values at the Gauss nodes, the step is ``theta = A + A x B`` where
+    ``A = h (w- + w+)/2 = sum a_k w_k`` and ``B = (sqrt(3)/12) h (w+ - w-) = sum b_k w_k``:
+    the same as ``h/2 (w- + w+) + (sqrt(3)/12) h^2 (w- x w+)``.
+
+    :returns: ``(a, b)``, each a list of four weights.
+    """
+    h01, h12 = h0 + h1, h1 + h2
+    span = h01 + h2
+    inv = (-1.0 / (h0 * h01 * span), 1.0 / (h0 * h1 * h12),
+           -1.0 / (h01 * h1 * h2), 1.0 / (span * h12 * h2))
+    h = (h0, h1, h2)[start]
+    offset = (0.0, h0, h01)[start]                 # t_start - t_0
+    nodes = []
+    for c in (0.5 - _GAUSS_OFFSET, 0.5 + _GAUSS_OFFSET):
+        e0 = offset + c * h                        # tau - t_k, k = 0 .. 3
+        e1 = e0 - h0
+        e2 = e1 - h1
+        e3 = e2 - h2
+        p01, p23 = e0 * e1, e2 * e3
+        nodes.append((e1 * p23 * inv[0], e0 * p23 * inv[1], p01 * e3 * inv[2],
+                      p01 * e2 * inv[3]))
+    lo, hi = nodes
+    half = 0.5 * h
+    k = _MAGNUS_COMMUTATOR * h
+    return [half * (x + y) for x, y in zip(lo, hi)], [k * (y - x) for x, y in zip(lo, hi)]
+
+
+def magnus4_theta(a: Sequence, b: Sequence, rates: Sequence) -> tuple:
+    """
+    Rotation vector ``A + A x B`` of one Magnus step (see :func:`magnus4_weights`).
+
+    :param rates: the window's samples, each ``(wx, wy, wz)`` (floats or arrays).
+    """
     ax = ay = az = bx = by = bz = 0.0
-    for wa, wb, (rx, ry, rz) in zip(lo, hi, rates):
+    for wa, wb, (rx, ry, rz) in zip(a, b, rates):
         ax = ax + wa * rx
         ay = ay + wa * ry
         az = az + wa * rz
         bx = bx + wb * rx
         by = by + wb * ry
         bz = bz + wb * rz
-    half = 0.5 * h
-    k = _MAGNUS_COMMUTATOR * h * h
-    return (half * (ax + bx) + k * (ay * bz - az * by),
-            half * (ay + by) + k * (az * bx - ax * bz),
-            half * (az + bz) + k * (ax * by - ay * bx))
-
-
-def magnus4_pair_batch(times: Sequence[np.ndarray], rates: np.ndarray) -> tuple:
-    """
-    Batch form of :func:`magnus4_rotvec` for the two steps of each window ``n-3 .. n``.
-
-    The committed step over ``[t1, t2]`` and the provisional step over ``[t2, t3]`` share the
-    window's Lagrange denominators (same formula, computed once).
-
-    :param times: four ``(B,)`` arrays, seconds from the window's first sample.
-    :param rates: ``(4, 3, B)`` rates of the window's samples.
-    :returns: ``(theta_commit, theta_provisional)``, each a 3-tuple of ``(B,)`` arrays.
-    """
-    t0, t1, t2, t3 = times
-    d01, d02, d03 = t0 - t1, t0 - t2, t0 - t3
-    d12, d13, d23 = t1 - t2, t1 - t3, t2 - t3
-    inv = 1.0 / np.stack([d01 * d02 * d03, -(d01 * d12 * d13), d02 * d12 * d23,
-                          -(d03 * d13 * d23)])
-    steps = []
-    for a, h in ((t1, t2 - t1), (t2, t3 - t2)):
-        nodes = []
-        for offset in (0.5 - _GAUSS_OFFSET, 0.5 + _GAUSS_OFFSET):
-            tau = a + offset * h
-            e0, e1, e2, e3 = tau - t0, tau - t1, tau - t2, tau - t3
-            p01, p23 = e0 * e1, e2 * e3
-            weights = np.stack([e1 * p23, e0 * p23, p01 * e3, p01 * e2]) * inv
-            nodes.append(np.einsum('kb,kcb->cb', weights, rates))
-        (ax, ay, az), (bx, by, bz) = nodes
-        half = 0.5 * h
-        k = _MAGNUS_COMMUTATOR * h * h
-        steps.append((half * (ax + bx) + k * (ay * bz - az * by),
-                      half * (ay + by) + k * (az * bx - ax * bz),
-                      half * (az + bz) + k * (ax * by - ay * bx)))
-    return steps[0], steps[1]
+    return (ax + (ay * bz - az * by), ay + (az * bx - ax * bz), az + (ax * by - ay * bx))
 
 
 def quat_cumprod(q0: Sequence[float], dq: np.ndarray) -> np.ndarray:
     """
     Inclusive product scan ``out[i] = q0 (x) dq[0] (x) ... (x) dq[i]``, vectorised in blocks.
 
-    The sequence is cut into segments of 64; each segment is scanned sequentially, vectorised
-    across segments in cache-sized groups; the segment totals are scanned recursively and
-    applied; the result is renormalised. O(N) work.
+    The sequence is cut into segments of 64 (8 for short sequences), scanned sequentially and
+    vectorised across segments, in the complex-pair form of :func:`.su2.pair_mul_into` (6
+    complex operations a step); the segment totals are scanned recursively and applied; the
+    result is renormalised. O(N) work.
     """
     n = len(dq)
     if n == 0:
         return np.empty((0, 4))
-    nb = -(-n // _SCAN_BLOCK)
-    buf = np.empty((nb * _SCAN_BLOCK, 4))              # one buffer, scanned in place
+    seg = _SCAN_BLOCK if n > 16 * _SCAN_BLOCK else 8    # short scans: fewer Python steps
+    nb = -(-n // seg)
+    buf = np.empty((nb * seg, 4))
     buf[:n] = dq
     buf[n:] = (1.0, 0.0, 0.0, 0.0)
-    seg = buf.reshape(nb, _SCAN_BLOCK, 4)
-    for g in range(0, nb, _SCAN_GROUP):
-        blk = np.ascontiguousarray(seg[g:g + _SCAN_GROUP].transpose(2, 1, 0))  # (4, 64, G)
-        bw, bx, by, bz = blk
-        w, x, y, z = bw[0], bx[0], by[0], bz[0]
-        for i in range(1, _SCAN_BLOCK):
-            w, x, y, z = quat_mul_c(w, x, y, z, bw[i], bx[i], by[i], bz[i])
-            bw[i], bx[i], by[i], bz[i] = w, x, y, z
-        seg[g:g + _SCAN_GROUP] = blk.transpose(2, 1, 0)
-    first = np.asarray(q0, dtype=float)[None, :]
-    prefix = first if nb == 1 else np.vstack([first, quat_cumprod(q0, seg[:-1, -1].copy())])
-    for g in range(0, nb, _SCAN_GROUP):
-        p = prefix[g:g + _SCAN_GROUP]
-        part = seg[g:g + _SCAN_GROUP]
-        prod = quat_mul_c(*(p[:, None, c] for c in range(4)), *(part[..., c] for c in range(4)))
-        part[...] = np.stack(prod, axis=-1)
-    buf = buf[:n]
-    buf /= np.sqrt(np.einsum('ij,ij->i', buf, buf))[:, None]
-    return buf
+    pairs = buf.view(np.complex128).reshape(nb, seg, 2)
+    lanes = np.ascontiguousarray(pairs.transpose(1, 2, 0))    # (seg, 2, segments)
+    conj = np.conjugate(lanes)
+    alpha, beta = lanes[:, 0], lanes[:, 1]
+    tmp = np.empty(nb, np.complex128)
+    for i in range(1, seg):
+        pair_mul_into(alpha[i - 1], beta[i - 1], alpha[i], beta[i], conj[i, 0], conj[i, 1],
+                      tmp)
+    first = np.asarray(q0, dtype=float).view(np.complex128)
+    if nb == 1:
+        pa, pb = first[0], first[1]
+    else:
+        totals = lanes[-1, :, :-1].T.copy().view(float)
+        prefix = quat_cumprod(q0, totals).view(np.complex128)
+        pa = np.concatenate([first[:1], prefix[:, 0]])
+        pb = np.concatenate([first[1:], prefix[:, 1]])
+    np.conjugate(lanes, out=conj)
+    pair_mul_into(pa, pb, alpha, beta, conj[:, 0], conj[:, 1], np.empty_like(alpha))
+    pairs[...] = lanes.transpose(2, 0, 1)
+    out = buf[:n]
+    out /= np.sqrt(np.einsum('ij,ij->i', out, out))[:, None]
+    return out
 
 
 class AttitudeIntegrator:
@@ -233,25 +241,23 @@ class AttitudeIntegrator:
             self._committed = _normalized(quat_mul_c(*self._committed, *dq))
         return self._committed
 
-    def _window_seconds(self) -> list:
-        base = self._stamps[0]
-        return [(t - base) / NS_PER_S for t in self._stamps]
-
     def _point_step(self, n: int) -> tuple:
         if n == 0:
             return self._committed
-        times = self._window_seconds()
-        rates = list(self._rates)
         if n < 3:
+            base = self._stamps[0]
+            times = [(t - base) / NS_PER_S for t in self._stamps]
             q = self._committed
             for start in range(n):
-                q = quat_mul_c(*q, *exp_rotvec_c(*magnus4_rotvec(times, rates, start)))
+                q = quat_mul_c(*q, *exp_rotvec_c(*_startup_rotvec(times, self._rates, start)))
             return _normalized(q)
+        s0, s1, s2, s3 = self._stamps
+        h0, h1, h2 = (s1 - s0) / NS_PER_S, (s2 - s1) / NS_PER_S, (s3 - s2) / NS_PER_S
         for start in ((0, 1) if n == 3 else (1,)):
-            dq = exp_rotvec_c(*magnus4_rotvec(times, rates, start))
-            self._committed = _normalized(quat_mul_c(*self._committed, *dq))
-        dq = exp_rotvec_c(*magnus4_rotvec(times, rates, 2))
-        return _normalized(quat_mul_c(*self._committed, *dq))
+            theta = magnus4_theta(*magnus4_weights(h0, h1, h2, start), self._rates)
+            self._committed = _normalized(quat_mul_c(*self._committed, *exp_rotvec_c(*theta)))
+        theta = magnus4_theta(*magnus4_weights(h0, h1, h2, 2), self._rates)
+        return _normalized(quat_mul_c(*self._committed, *exp_rotvec_c(*theta)))
 
     def update_many(self, stamps_ns: np.ndarray, rates: np.ndarray) -> np.ndarray:
         """
@@ -286,31 +292,32 @@ class AttitudeIntegrator:
     def _interval_batch(self, stamps_ns: np.ndarray, rates: np.ndarray) -> np.ndarray:
         h = np.diff(stamps_ns, prepend=self._stamps[-1]) / NS_PER_S
         theta = rates * h[:, None]
-        dq = np.stack(exp_rotvec_c(theta[:, 0], theta[:, 1], theta[:, 2], xp=np), axis=-1)
+        dq = np.empty((len(h), 4))
+        exp_rotvec_into(theta[:, 0], theta[:, 1], theta[:, 2], out=dq)
         out = quat_cumprod(self._committed, dq)
         self._finish_batch(stamps_ns, rates, tuple(out[-1]))
         return out
 
     def _point_batch(self, stamps_ns: np.ndarray, rates: np.ndarray) -> np.ndarray:
-        prev_t = np.array(self._stamps, dtype=np.int64)[-3:]
-        prev_w = np.array(self._rates, dtype=float)[-3:]
-        all_t = np.concatenate([prev_t, stamps_ns])
-        all_w = np.vstack([prev_w, rates])
+        all_t = np.concatenate([np.array(self._stamps, dtype=np.int64)[-3:], stamps_ns])
+        spacing = np.diff(all_t) / NS_PER_S                       # n + 2 intervals
+        rates_t = np.vstack([np.array(self._rates, dtype=float)[-3:], rates]).T.copy()
         n = len(stamps_ns)
         commit = np.empty((n, 4))
         prov = np.empty((n, 4))
-        rates_t = np.ascontiguousarray(all_w.T)                   # (3, n + 3)
         for a in range(0, n, _BATCH_BLOCK):           # blocks that stay in cache
             b = min(n, a + _BATCH_BLOCK)
-            base = all_t[a:b]
-            times = [(all_t[a + i:b + i] - base) / NS_PER_S for i in range(4)]
-            window = np.stack([rates_t[:, a + i:b + i] for i in range(4)])   # (4, 3, B)
-            for target, theta in zip((commit, prov), magnus4_pair_batch(times, window)):
-                for c, part in enumerate(exp_rotvec_c(*theta, xp=np)):
-                    target[a:b, c] = part
-        committed = quat_cumprod(self._committed, commit)
-        out = np.stack(quat_mul_c(*committed.T, *prov.T), axis=-1)
-        out /= np.linalg.norm(out, axis=1, keepdims=True)
+            window = [[rates_t[c, a + k:b + k] for c in range(3)] for k in range(4)]
+            h = spacing[a:b + 2]
+            if h.min() == h.max():                    # uniform: the weights are scalars
+                h0 = h1 = h2 = float(h[0])
+            else:
+                h0, h1, h2 = h[:-2], h[1:-1], h[2:]
+            for target, start in ((commit, 1), (prov, 2)):
+                theta = magnus4_theta(*magnus4_weights(h0, h1, h2, start), window)
+                exp_rotvec_into(*theta, out=target[a:b])
+        committed = quat_cumprod(self._committed, commit)     # renormalised
+        out = pair_mul(committed, prov)      # a product of two unit quaternions: |q| = 1 + O(eps)
         self._committed = tuple(committed[-1])
         self._finish_batch(stamps_ns, rates, tuple(out[-1]))
         return out

@@ -12,8 +12,9 @@ import numpy as np
 
 from .conventions import TWO_PI
 
-#: Below this rotation angle (rad) the exponential uses its Taylor branch.
-SMALL_ANGLE = 1e-3
+#: Below this rotation angle (rad) the exponential uses its Taylor branch, truncated after
+#: a^4: the first omitted terms (a^6/645120, a^6/46080) are < 3e-17, below double rounding.
+SMALL_ANGLE = 1e-2
 
 
 def quat_mul_c(aw, ax, ay, az, bw, bx, by, bz):
@@ -22,6 +23,16 @@ def quat_mul_c(aw, ax, ay, az, bw, bx, by, bz):
             aw * bx + ax * bw + ay * bz - az * by,
             aw * by - ax * bz + ay * bw + az * bx,
             aw * bz + ax * by - ay * bx + az * bw)
+
+
+def _taylor_k(a2):
+    """``sin(a/2)/a`` from ``a^2`` below :data:`SMALL_ANGLE` (next term ~a^6/6e5)."""
+    return 0.5 + a2 * (a2 * (1.0 / 3840.0) - 1.0 / 48.0)
+
+
+def _taylor_c(a2):
+    """``cos(a/2)`` from ``a^2`` below :data:`SMALL_ANGLE`."""
+    return 1.0 + a2 * (a2 * (1.0 / 384.0) - 0.125)
 
 
 def exp_rotvec_c(tx, ty, tz, xp=math):
@@ -36,17 +47,68 @@ def exp_rotvec_c(tx, ty, tz, xp=math):
     a = xp.sqrt(a2)
     if xp is math:
         if a < SMALL_ANGLE:
-            k = 0.5 - a2 / 48.0 + a2 * a2 / 3840.0
-            c = 1.0 - a2 / 8.0 + a2 * a2 / 384.0
+            k = _taylor_k(a2)
+            c = _taylor_c(a2)
         else:
             k = math.sin(0.5 * a) / a
             c = math.cos(0.5 * a)
     else:
         small = a < SMALL_ANGLE
         safe = np.where(small, 1.0, a)
-        k = np.where(small, 0.5 - a2 / 48.0 + a2 * a2 / 3840.0, np.sin(0.5 * safe) / safe)
-        c = np.where(small, 1.0 - a2 / 8.0 + a2 * a2 / 384.0, np.cos(0.5 * a))
+        k = np.where(small, _taylor_k(a2), np.sin(0.5 * safe) / safe)
+        c = np.where(small, _taylor_c(a2), np.cos(0.5 * a))
     return c, k * tx, k * ty, k * tz
+
+
+def exp_rotvec_into(tx: np.ndarray, ty: np.ndarray, tz: np.ndarray, out: np.ndarray) -> None:
+    """
+    Array form of :func:`exp_rotvec_c` writing ``(N, 4)`` quaternions into ``out``.
+
+    Same formulas; each branch is evaluated only where it applies.
+    """
+    a2 = tx * tx
+    a2 += ty * ty
+    a2 += tz * tz
+    k = _taylor_k(a2)
+    c = _taylor_c(a2)
+    a = np.sqrt(a2)
+    large = np.flatnonzero(a >= SMALL_ANGLE)
+    if large.size:
+        big = a[large]
+        k[large] = np.sin(0.5 * big) / big
+        c[large] = np.cos(0.5 * big)
+    out[:, 0] = c
+    out[:, 1] = k * tx
+    out[:, 2] = k * ty
+    out[:, 3] = k * tz
+
+
+def pair_mul_into(a1, b1, a2, b2, a2_conj, b2_conj, tmp) -> None:
+    """
+    Hamilton product in complex-pair form, in place: ``(a2, b2) <- (a1, b1) (x) (a2, b2)``.
+
+    A quaternion ``w + x i + y j + z k`` is the pair ``alpha = w + x i``, ``beta = y + z i``
+    (``q = alpha + beta j``), so a ``(N, 4)`` float array viewed as complex is ``(N, 2)``
+    pairs, and ``(a1 + b1 j)(a2 + b2 j) = (a1 a2 - b1 conj(b2)) + (a1 b2 + b1 conj(a2)) j``.
+    ``a2_conj``, ``b2_conj`` are the conjugates of the *incoming* ``a2``, ``b2``.
+    """
+    np.multiply(b1, b2_conj, out=tmp)
+    np.multiply(a1, a2, out=a2)
+    a2 -= tmp
+    np.multiply(b1, a2_conj, out=tmp)
+    np.multiply(a1, b2, out=b2)
+    b2 += tmp
+
+
+def pair_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product of two ``(N, 4)`` float arrays via :func:`pair_mul_into`."""
+    pa = np.ascontiguousarray(a, dtype=float).view(np.complex128)
+    out = np.array(b, dtype=float, order='C')
+    pb = out.view(np.complex128)
+    conj = np.conjugate(pb)
+    pair_mul_into(pa[:, 0], pa[:, 1], pb[:, 0], pb[:, 1], conj[:, 0], conj[:, 1],
+                  np.empty(len(pb), np.complex128))
+    return out
 
 
 def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
