@@ -372,11 +372,18 @@ class AttitudeEstimator:
                         gyro: np.ndarray) -> np.ndarray:
         """Per sample: -1 if it passes the order-independent checks, else a Reject index."""
         codes = np.full(len(stamps), -1, dtype=np.int8)
-        order = list(Reject)
         with np.errstate(invalid='ignore', over='ignore'):
-            too_fast = (rates * rates).sum(1) > self.config.max_rate ** 2
-        checks = ((Reject.RATE_LIMIT, too_fast), (Reject.ZERO_STAMP, stamps == 0),
-                  (Reject.NON_FINITE, ~np.isfinite(rates).all(1)), (Reject.NO_GYRO_DATA, ~gyro))
+            speed2 = np.einsum('ij,ij->i', rates, rates)
+        limit2 = self.config.max_rate ** 2
+        if speed2.max(initial=0.0) <= limit2 and gyro.all() and stamps.all():
+            return codes                  # the common case: all pass (NaN fails the <=)
+        order = list(Reject)
+        # a finite rate so large that its square overflows is too fast, not non-finite
+        finite = np.isfinite(speed2)
+        finite[~finite] = np.isfinite(rates[~finite]).all(1)
+        checks = ((Reject.RATE_LIMIT, finite & ~(speed2 <= limit2)),
+                  (Reject.ZERO_STAMP, stamps == 0), (Reject.NON_FINITE, ~finite),
+                  (Reject.NO_GYRO_DATA, ~gyro))
         for reason, mask in checks:  # later checks take precedence, as in classify()
             codes[mask] = order.index(reason)
         return codes
@@ -390,10 +397,11 @@ class AttitudeEstimator:
         if self.add_sample(int(stamps[i]), *rates[i]) is not None:
             return None
         pred = self.prediction()
+        cov = np.array([pred.covariance])
         return BatchResult(np.array([i]), np.array([stamps[i]]), np.array([self.attitude]),
                            np.array([pred.m2]), np.array([pred.m4]), np.array([pred.phi2]),
                            np.array([pred.bound_rad]), np.array([pred.series_valid]),
-                           np.array([pred.covariance]))
+                           [lambda: cov])
 
     def _span_end(self, stamps: np.ndarray, static: np.ndarray) -> tuple:
         """
@@ -424,13 +432,16 @@ class AttitudeEstimator:
         idx = np.flatnonzero(codes < 0)
         if idx.size == 0:
             return None
-        st, w = st_all[idx], rates[a:b][idx]
+        if idx.size == b - a:             # nothing rejected: slices, not copies
+            st, w = st_all, rates[a:b]
+        else:
+            st, w = st_all[idx], rates[a:b][idx]
         q_first = self.integrator.attitude
         att = self.integrator.update_many(st, w)
-        q_before = np.vstack([q_first, att[:-1]])
-        dt = np.diff(st, prepend=self._last_ns) / NS_PER_S
         seg = self._segment
         if self._model.uses_motion:
+            q_before = np.vstack([q_first, att[:-1]])
+            dt = np.diff(st, prepend=self._last_ns) / NS_PER_S
             cum_i2, cum_rot, cum_tensor = self._accumulate_many(seg, q_before, w, dt)
         else:
             cum_i2, cum_rot, cum_tensor = None, None, None
@@ -440,8 +451,8 @@ class AttitudeEstimator:
         self._accepted_since_reset += len(st)
         self.health.accepted += len(st)
         self.health.last_stamp_ns = self._last_ns
-        pred = self._predict_arrays(st, n_before, cum_i2, cum_rot, cum_tensor)
-        return BatchResult(a + idx, st, att, *pred)
+        *pred, covariance = self._predict_arrays(st, n_before, cum_i2, cum_rot, cum_tensor)
+        return BatchResult(a + idx, st, att, *pred, [covariance])
 
     @staticmethod
     def _accumulate_many(seg: _Segment, q_before: np.ndarray, w: np.ndarray,
@@ -464,9 +475,12 @@ class AttitudeEstimator:
                         cum_rot: list, cum_tensor: list) -> tuple:
         """Vectorised twin of :meth:`prediction` for the samples of one span."""
         cfg = self.config
-        count = n_before + 1 + np.arange(len(st))
-        elapsed = (st - self._first_ns) / NS_PER_S
-        period = elapsed / np.maximum(count - 1, 1)
+        if cfg.noise_model == 'angle_white':         # T may follow the measured period
+            count = n_before + 1 + np.arange(len(st))
+            elapsed = (st - self._first_ns) / NS_PER_S
+            period = elapsed / np.maximum(count - 1, 1)
+        else:
+            period = self.sample_period
         model = cfg.build_model(period)
         t_seg = (st - self._segment.start_ns) / NS_PER_S
         if model.uses_motion:
@@ -492,14 +506,18 @@ class AttitudeEstimator:
         if self._gap_note:
             valid[:] = False
             bound = np.full(st.shape, math.pi)
+        offset = self._offset_cov.copy()
         if model.uses_motion:
             shape = model.covariance_shape(motion)
-            trace = np.trace(shape, axis1=-2, axis2=-1)
-            scale = np.where(trace > 0, seg.phi2 / np.where(trace > 0, trace, 1.0), 0.0)
-            cov = (self._offset_cov + shape * scale[:, None, None]).reshape(-1, 9)
+
+            def covariance() -> np.ndarray:
+                trace = np.trace(shape, axis1=-2, axis2=-1)
+                scale = np.where(trace > 0, seg.phi2 / np.where(trace > 0, trace, 1.0), 0.0)
+                return (offset + shape * scale[:, None, None]).reshape(-1, 9)
         else:                                 # isotropic: phi2 / 3 on the diagonal
-            cov = self._offset_cov.reshape(1, 9) + (seg.phi2 / 3.0)[:, None] * _EYE9
-        return (m2, m4, phi2, bound, valid, cov)
+            def covariance() -> np.ndarray:
+                return offset.reshape(1, 9) + (seg.phi2 / 3.0)[:, None] * _EYE9
+        return (m2, m4, phi2, bound, valid, covariance)
 
     # -- predictions -------------------------------------------------------------------
     def _motion(self, model: NoiseModel) -> MotionSummary:
@@ -574,7 +592,12 @@ def _rotate(q: tuple, x: float, y: float, z: float) -> tuple:
 
 @dataclass
 class BatchResult:
-    """Per accepted sample outputs of :meth:`AttitudeEstimator.add_samples`."""
+    """
+    Per accepted sample outputs of :meth:`AttitudeEstimator.add_samples`.
+
+    The ``(N, 9)`` covariances are built only when :attr:`covariance` is read (the offline
+    analyzer needs them only for an output bag): ``cov_parts`` holds one builder per span.
+    """
 
     index: np.ndarray
     stamps_ns: np.ndarray
@@ -584,13 +607,24 @@ class BatchResult:
     phi2: np.ndarray
     bound_rad: np.ndarray
     series_valid: np.ndarray
-    covariance: np.ndarray
+    cov_parts: list = field(default_factory=list)
+
+    @property
+    def covariance(self) -> np.ndarray:
+        """Row-major 3x3 orientation covariances, ``(N, 9)``."""
+        if not self.cov_parts:
+            return np.empty((0, 9))
+        parts = [build() for build in self.cov_parts]
+        return parts[0] if len(parts) == 1 else np.vstack(parts)
 
     @classmethod
     def concat(cls, parts: list) -> 'BatchResult':
         """Join results in order."""
+        if len(parts) == 1:
+            return parts[0]
         if not parts:
             return cls(np.empty(0, np.int64), np.empty(0, np.int64), np.empty((0, 4)),
-                       *(np.empty(0) for _ in range(4)), np.empty(0, bool), np.empty((0, 9)))
-        return cls(*(np.concatenate([getattr(p, f) for p in parts])
-                     for f in cls.__dataclass_fields__))
+                       *(np.empty(0) for _ in range(4)), np.empty(0, bool))
+        arrays = [f for f in cls.__dataclass_fields__ if f != 'cov_parts']
+        return cls(*(np.concatenate([getattr(p, f) for p in parts]) for f in arrays),
+                   [build for p in parts for build in p.cov_parts])
