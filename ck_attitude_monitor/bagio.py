@@ -391,15 +391,9 @@ class McapScanner:
             self.metadata[name] = values
 
     def _parse_records(self, records: bytes) -> Optional[MessageBatch]:
-        stride = _uniform_message_stride(records)
-        if stride:
-            n = len(records) // stride
-            arr = np.frombuffer(records, np.uint8)[:n * stride].reshape(n, stride)
-            cids = arr[:, 9:11].copy().view('<u2').reshape(n).astype(np.int64)
-            times = arr[:, 15:23].copy().view('<u8').reshape(n).astype(np.int64)
-            offsets = np.arange(n, dtype=np.int64) * stride + 31
-            sizes = np.full(n, stride - 31, dtype=np.int64)
-            return MessageBatch(cids, times, offsets, sizes, records)
+        batch = _periodic_messages(records)
+        if batch is not None:
+            return batch
         cids, times, offsets, sizes = [], [], [], []
         pos, end = 0, len(records)
         unpack = struct.unpack_from
@@ -422,18 +416,59 @@ class McapScanner:
                             np.array(offsets, np.int64), np.array(sizes, np.int64), records)
 
 
-def _uniform_message_stride(records: bytes) -> int:
-    """Record size if ``records`` is nothing but Message records of one size, else 0."""
-    if len(records) < 9 or records[0] != OP_MESSAGE:
-        return 0
-    stride = 9 + struct.unpack_from('<Q', records, 1)[0]
-    if stride < 31 or len(records) % stride:
-        return 0
-    arr = np.frombuffer(records, np.uint8).reshape(-1, stride)
-    if not np.all(arr[:, 0] == OP_MESSAGE):
-        return 0
-    lengths = arr[:, 1:9].copy().view('<u8').reshape(-1)
-    return stride if np.all(lengths == stride - 9) else 0
+_MAX_PERIOD = 8
+_MESSAGE_HEAD = 31   # opcode 1, length 8, channel 2, sequence 4, log and publish time 8 + 8
+
+
+def _periodic_messages(records: bytes) -> Optional[MessageBatch]:
+    """
+    Parse a chunk of Message records whose sizes repeat a pattern of 1 to 8 records, or None.
+
+    A single topic gives a pattern of one size; topics interleaved at the same rate (IMU and
+    ground truth) a longer one. The pattern is read from the first records, checked on every
+    record with array operations, and the chunk may end part-way through it; anything else
+    (other records, irregular interleaving) returns None for the record-by-record parser.
+    """
+    end = len(records)
+    sizes, starts, pos = [], [], 0
+    while len(sizes) < _MAX_PERIOD and pos + 9 <= end and records[pos] == OP_MESSAGE:
+        size = 9 + struct.unpack_from('<Q', records, pos + 1)[0]
+        if size < _MESSAGE_HEAD:
+            return None
+        starts.append(pos)
+        sizes.append(size)
+        pos += size
+        batch = _check_pattern(records, starts, sizes)
+        if batch is not None:
+            return batch
+    return None
+
+
+def _check_pattern(records: bytes, starts: list, sizes: list) -> Optional[MessageBatch]:
+    stride, end = starts[-1] + sizes[-1], len(records)
+    periods, rest = divmod(end, stride)
+    tail = [i for i, start in enumerate(starts) if start == rest]
+    if rest and not tail:
+        return None
+    tail_records = tail[0] if rest else 0
+    buf = np.frombuffer(records, np.uint8)
+    rows = buf[:periods * stride].reshape(periods, stride)
+    heads = np.empty((periods + 1, len(sizes), _MESSAGE_HEAD), np.uint8)
+    for j, (start, size) in enumerate(zip(starts, sizes)):
+        heads[:periods, j] = rows[:, start:start + _MESSAGE_HEAD]
+        if j < tail_records:
+            heads[periods, j] = buf[periods * stride + start:][:_MESSAGE_HEAD]
+    heads = heads.reshape(-1, _MESSAGE_HEAD)[:periods * len(sizes) + tail_records]
+    record_sizes = np.tile(np.asarray(sizes, np.int64), periods + 1)[:len(heads)]
+    lengths = heads[:, 1:9].copy().view('<u8').reshape(-1)
+    if not (np.all(heads[:, 0] == OP_MESSAGE) and np.all(lengths == record_sizes - 9)):
+        return None
+    first = (np.arange(periods + 1, dtype=np.int64)[:, None] * stride
+             + np.asarray(starts, np.int64)[None, :]).reshape(-1)[:len(heads)]
+    cids = heads[:, 9:11].copy().view('<u2').reshape(-1).astype(np.int64)
+    times = heads[:, 15:23].copy().view('<u8').reshape(-1).astype(np.int64)
+    return MessageBatch(cids, times, first + _MESSAGE_HEAD, record_sizes - _MESSAGE_HEAD,
+                        records)
 
 
 def _string(buf: bytes, pos: int) -> tuple:
