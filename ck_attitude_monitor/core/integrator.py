@@ -38,7 +38,7 @@ from .su2 import exp_rotvec_c, exp_rotvec_into, pair_mul, pair_mul_into, quat_mu
 
 _GAUSS_OFFSET = math.sqrt(3.0) / 6.0
 _MAGNUS_COMMUTATOR = math.sqrt(3.0) / 12.0
-_SCAN_BLOCK = 64
+_SCAN_BLOCK = 16
 _BATCH_BLOCK = 8192
 
 
@@ -149,7 +149,7 @@ def quat_cumprod(q0: Sequence[float], dq: np.ndarray) -> np.ndarray:
     """
     Inclusive product scan ``out[i] = q0 (x) dq[0] (x) ... (x) dq[i]``, vectorised in blocks.
 
-    The sequence is cut into segments of 64 (8 for short sequences), scanned sequentially and
+    The sequence is cut into segments of 16 (8 for short sequences), scanned sequentially and
     vectorised across segments, in the complex-pair form of :func:`.su2.pair_mul_into` (6
     complex operations a step); the segment totals are scanned recursively and applied; the
     result is renormalised. O(N) work.
@@ -157,7 +157,7 @@ def quat_cumprod(q0: Sequence[float], dq: np.ndarray) -> np.ndarray:
     n = len(dq)
     if n == 0:
         return np.empty((0, 4))
-    seg = _SCAN_BLOCK if n > 16 * _SCAN_BLOCK else 8    # short scans: fewer Python steps
+    seg = _SCAN_BLOCK if n > 64 * _SCAN_BLOCK else 8    # short scans: fewer Python steps
     nb = -(-n // seg)
     buf = np.empty((nb * seg, 4))
     buf[:n] = dq
@@ -274,12 +274,11 @@ class AttitudeIntegrator:
         head = min(len(stamps_ns), max(0, 4 - self._count))
         for i in range(head):
             out[i] = self.update(stamps_ns[i], *rates[i])
-        if head == len(stamps_ns):
-            return out
-        if self.semantics is RateSemantics.INTERVAL:
-            out[head:] = self._interval_batch(stamps_ns[head:], rates[head:])
-        else:
-            out[head:] = self._point_batch(stamps_ns[head:], rates[head:])
+        step = self._interval_batch if self.semantics is RateSemantics.INTERVAL \
+            else self._point_batch
+        for a in range(head, len(stamps_ns), _BATCH_BLOCK):   # blocks that stay in cache
+            b = min(len(stamps_ns), a + _BATCH_BLOCK)
+            out[a:b] = step(stamps_ns[a:b], rates[a:b])
         return out
 
     def _check_increasing(self, stamps_ns: np.ndarray) -> None:
@@ -300,22 +299,19 @@ class AttitudeIntegrator:
 
     def _point_batch(self, stamps_ns: np.ndarray, rates: np.ndarray) -> np.ndarray:
         all_t = np.concatenate([np.array(self._stamps, dtype=np.int64)[-3:], stamps_ns])
-        spacing = np.diff(all_t) / NS_PER_S                       # n + 2 intervals
+        h = np.diff(all_t) / NS_PER_S                             # n + 2 intervals
         rates_t = np.vstack([np.array(self._rates, dtype=float)[-3:], rates]).T.copy()
         n = len(stamps_ns)
+        window = [[rates_t[c, k:k + n] for c in range(3)] for k in range(4)]
+        if h.min() == h.max():                        # uniform: the weights are scalars
+            h0 = h1 = h2 = float(h[0])
+        else:
+            h0, h1, h2 = h[:-2], h[1:-1], h[2:]
         commit = np.empty((n, 4))
         prov = np.empty((n, 4))
-        for a in range(0, n, _BATCH_BLOCK):           # blocks that stay in cache
-            b = min(n, a + _BATCH_BLOCK)
-            window = [[rates_t[c, a + k:b + k] for c in range(3)] for k in range(4)]
-            h = spacing[a:b + 2]
-            if h.min() == h.max():                    # uniform: the weights are scalars
-                h0 = h1 = h2 = float(h[0])
-            else:
-                h0, h1, h2 = h[:-2], h[1:-1], h[2:]
-            for target, start in ((commit, 1), (prov, 2)):
-                theta = magnus4_theta(*magnus4_weights(h0, h1, h2, start), window)
-                exp_rotvec_into(*theta, out=target[a:b])
+        for target, start in ((commit, 1), (prov, 2)):
+            theta = magnus4_theta(*magnus4_weights(h0, h1, h2, start), window)
+            exp_rotvec_into(*theta, out=target)
         committed = quat_cumprod(self._committed, commit)     # renormalised
         out = pair_mul(committed, prov)      # a product of two unit quaternions: |q| = 1 + O(eps)
         self._committed = tuple(committed[-1])
