@@ -445,30 +445,36 @@ def _periodic_messages(records: bytes) -> Optional[MessageBatch]:
 
 
 def _check_pattern(records: bytes, starts: list, sizes: list) -> Optional[MessageBatch]:
+    """Return the batch if the whole chunk follows the pattern ``starts``, ``sizes``, or None."""
     stride, end = starts[-1] + sizes[-1], len(records)
     periods, rest = divmod(end, stride)
-    tail = [i for i, start in enumerate(starts) if start == rest]
-    if rest and not tail:
+    if rest and rest not in starts:
         return None
-    tail_records = tail[0] if rest else 0
+    tail = starts.index(rest) if rest else 0               # records after the last period
     buf = np.frombuffer(records, np.uint8)
     rows = buf[:periods * stride].reshape(periods, stride)
-    heads = np.empty((periods + 1, len(sizes), _MESSAGE_HEAD), np.uint8)
+    tail_bytes = buf[periods * stride:]
+    fields = []                                  # per pattern position: cids, times
     for j, (start, size) in enumerate(zip(starts, sizes)):
-        heads[:periods, j] = rows[:, start:start + _MESSAGE_HEAD]
-        if j < tail_records:
-            heads[periods, j] = buf[periods * stride + start:][:_MESSAGE_HEAD]
-    heads = heads.reshape(-1, _MESSAGE_HEAD)[:periods * len(sizes) + tail_records]
-    record_sizes = np.tile(np.asarray(sizes, np.int64), periods + 1)[:len(heads)]
-    lengths = heads[:, 1:9].copy().view('<u8').reshape(-1)
-    if not (np.all(heads[:, 0] == OP_MESSAGE) and np.all(lengths == record_sizes - 9)):
-        return None
-    first = (np.arange(periods + 1, dtype=np.int64)[:, None] * stride
-             + np.asarray(starts, np.int64)[None, :]).reshape(-1)[:len(heads)]
-    cids = heads[:, 9:11].copy().view('<u2').reshape(-1).astype(np.int64)
-    times = heads[:, 15:23].copy().view('<u8').reshape(-1).astype(np.int64)
-    return MessageBatch(cids, times, first + _MESSAGE_HEAD, record_sizes - _MESSAGE_HEAD,
-                        records)
+        head = rows[:, start:start + _MESSAGE_HEAD]
+        if j < tail:
+            head = np.vstack([head, tail_bytes[None, start:start + _MESSAGE_HEAD]])
+        lengths = head[:, 1:9].copy().view('<u8').reshape(-1)
+        if not (np.all(head[:, 0] == OP_MESSAGE) and np.all(lengths == size - 9)):
+            return None
+        fields.append((head[:, 9:11].copy().view('<u2').reshape(-1),
+                       head[:, 15:23].copy().view('<u8').reshape(-1)))
+    count = periods * len(sizes) + tail
+    order = np.empty((periods + 1, len(sizes)), np.int64)
+    cids, times = order.copy(), order.copy()
+    for j, (cid, t) in enumerate(fields):
+        cids[:len(cid), j] = cid
+        times[:len(t), j] = t
+    firsts = (np.arange(periods + 1, dtype=np.int64)[:, None] * stride
+              + np.asarray(starts, np.int64)[None, :]).reshape(-1)[:count]
+    record_sizes = np.tile(np.asarray(sizes, np.int64), periods + 1)[:count]
+    return MessageBatch(cids.reshape(-1)[:count], times.reshape(-1)[:count],
+                        firsts + _MESSAGE_HEAD, record_sizes - _MESSAGE_HEAD, records)
 
 
 def _string(buf: bytes, pos: int) -> tuple:

@@ -60,14 +60,15 @@ def encode_stamped(stamps_ns: np.ndarray, frame_id: str, values: np.ndarray) -> 
     return out
 
 
-def decode_stamped(data: np.ndarray, doubles: int) -> tuple:
+def decode_stamped(data: np.ndarray, doubles: int, columns: slice = None) -> tuple:
     """
-    Decode an ``(N, size)`` uint8 array of same-size messages.
+    Decode an ``(N, size)`` uint8 array (or strided view) of same-size messages.
 
-    :returns: ``(stamps_ns int64 (N,), frame_id str, values float64 (N, doubles))``.
+    :param columns: the float64 fields to decode (default: all ``doubles``).
+    :returns: ``(stamps_ns int64 (N,), frame_id str, values float64 (N, columns))``.
     :raises BagError: when the bytes do not have that layout.
     """
-    data = np.ascontiguousarray(data, dtype=np.uint8)
+    data = np.asarray(data, dtype=np.uint8)
     n, size = data.shape
     if n == 0:
         return np.empty(0, np.int64), '', np.empty((0, doubles))
@@ -81,7 +82,8 @@ def decode_stamped(data: np.ndarray, doubles: int) -> tuple:
     frame_id = bytes(data[0, 16:16 + length - 1]).decode('utf-8', 'replace')
     sec = data[:, 4:8].copy().view('<i4').reshape(n).astype(np.int64)
     nsec = data[:, 8:12].copy().view('<u4').reshape(n).astype(np.int64)
-    values = data[:, body:].copy().view('<f8').reshape(n, doubles)
+    first, stop, _ = (columns or slice(0, doubles)).indices(doubles)
+    values = data[:, body + 8 * first:body + 8 * stop].copy().view('<f8').reshape(n, stop - first)
     return sec * 1_000_000_000 + nsec, frame_id, values
 
 

@@ -183,19 +183,20 @@ class _Outputs:
             self.csv.close()
 
 
-def _decode_imu(batch, mask: np.ndarray) -> tuple:
-    """Decode the selected Imu messages of a batch: stamps, frame_id, (N, 37) values."""
+def _decode_imu(batch, mask: np.ndarray, columns: slice) -> tuple:
+    """Decode the selected Imu messages of a batch: stamps, frame_id, (N, columns) values."""
     sizes = batch.sizes[mask]
+    width = len(range(*columns.indices(cdr.IMU_DOUBLES)))
     if len(sizes) == 0:
-        return np.empty(0, np.int64), '', np.empty((0, cdr.IMU_DOUBLES))
+        return np.empty(0, np.int64), '', np.empty((0, width))
     if np.all(sizes == sizes[0]):
-        return cdr.decode_stamped(batch.rows(mask, int(sizes[0])), cdr.IMU_DOUBLES)
+        return cdr.decode_stamped(batch.rows(mask, int(sizes[0])), cdr.IMU_DOUBLES, columns)
     stamps, values, frame = [], [], ''
     for i in np.flatnonzero(mask):
         s, frame, v = cdr.decode_one(batch.message(i), cdr.IMU_DOUBLES)
         stamps.append(s)
-        values.append(v)
-    return np.array(stamps, np.int64), frame, np.array(values)
+        values.append(v[columns])
+    return np.array(stamps, np.int64), frame, np.array(values).reshape(-1, width)
 
 
 def _decode_truth(batch, mask: np.ndarray) -> tuple:
@@ -230,6 +231,11 @@ def analyze(path, config: EstimatorConfig, opts: AnalysisOptions) -> dict:
     outputs = _Outputs(opts, opts.node_values)
     state = {'samples': 0, 'first_log': None}
     pending = []
+    # the rate and the driver's no-gyro flag (covariance[0] = -1), or all: an output bag copies
+    # the input fields into its Imu messages
+    gyro = slice(cdr.IMU_ANGULAR_VELOCITY.start, cdr.IMU_ANGULAR_VELOCITY_COV.start + 1)
+    columns = slice(None) if opts.out else gyro
+    gyro_columns = gyro if opts.out else slice(None)
 
     def flush() -> None:
         if not pending:
@@ -240,8 +246,8 @@ def analyze(path, config: EstimatorConfig, opts: AnalysisOptions) -> dict:
         frame = pending[-1][3]
         pending.clear()
         resets = est.health.resets
-        result = est.add_samples(stamps, values[:, cdr.IMU_ANGULAR_VELOCITY],
-                                 values[:, cdr.IMU_ANGULAR_VELOCITY_COV.start] != -1.0)
+        gyro = values[:, gyro_columns]
+        result = est.add_samples(stamps, gyro[:, :3], gyro[:, 3] != -1.0)
         if len(result.index):
             if state['first_log'] is None or est.health.resets != resets:
                 state['first_log'] = _first_log_after_last_reset(est, result, log_times,
@@ -252,7 +258,8 @@ def analyze(path, config: EstimatorConfig, opts: AnalysisOptions) -> dict:
     try:
         for scanner, batch in reader.batches():
             imu_ids, truth_ids = _channel_ids(scanner, opts)
-            mask = np.isin(batch.channel_ids, imu_ids)
+            mask = (batch.channel_ids == imu_ids[0]) if len(imu_ids) == 1 else \
+                np.isin(batch.channel_ids, imu_ids)
             if truth is not None and truth_ids:
                 tmask = np.isin(batch.channel_ids, truth_ids)
                 if tmask.any():
@@ -260,7 +267,7 @@ def analyze(path, config: EstimatorConfig, opts: AnalysisOptions) -> dict:
                     truth.add(logs, s, q)
             if not mask.any():
                 continue
-            stamps, frame_id, values = _decode_imu(batch, mask)
+            stamps, frame_id, values = _decode_imu(batch, mask, columns)
             if pending and pending[-1][3] != frame_id:
                 flush()
             pending.append((stamps, values, batch.log_times[mask], frame_id))
