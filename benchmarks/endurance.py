@@ -53,9 +53,11 @@ def main(argv=None) -> int:
     for topic, kind in (('imu/data', Imu), ('attitude_monitor/phi2', Float64),
                         ('attitude_monitor/bound_deg', Float64)):
         sink.create_subscription(kind, topic, lambda m: None, 10)
+    ex = make_executor(ctx)                  # matched events switch the node's outputs on
+    ex.add_node(node)
     deadline = time.monotonic() + 10
-    while node._bound_pub.get_subscription_count() < 1 and time.monotonic() < deadline:
-        time.sleep(0.01)
+    while min(node._readers.values()) < 1 and time.monotonic() < deadline:
+        ex.spin_once(timeout_sec=0.05)
     msg = Imu()
     msg.header.frame_id = 'imu_link'
     rng = np.random.default_rng(3)
@@ -115,8 +117,6 @@ def main(argv=None) -> int:
     client_node.create_subscription(Float64, 'attitude_monitor/phi2',
                                     lambda m: received.append(m.data), 10)
     client = client_node.create_client(Trigger, 'attitude_monitor/reset')
-    ex = make_executor(ctx)
-    ex.add_node(node)
     ex.add_node(client_node)
     deadline = time.monotonic() + 10
     while not client.service_is_ready() and time.monotonic() < deadline:
@@ -125,7 +125,7 @@ def main(argv=None) -> int:
     while not future.done() and time.monotonic() < deadline:
         ex.spin_once(timeout_sec=0.05)
     reset_ok = future.done() and future.result().success
-    while node._phi2_pub.get_subscription_count() < 1 and time.monotonic() < deadline:
+    while node._readers['phi2'] < 2 and time.monotonic() < deadline:     # sink + client
         ex.spin_once(timeout_sec=0.05)
     for i in range(5):
         msg.angular_velocity_covariance[0] = 0.0

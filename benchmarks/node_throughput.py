@@ -6,10 +6,14 @@ The live node against a bare rclpy subscriber, measured in one run (on demand, n
 A publisher process sends sensor_msgs/Imu at fixed rates (0 = as fast as it can), stamping each
 header with the send time. The second process is (a) a bare subscriber on EventsExecutor that
 only counts (the baseline) or (b) the node with all outputs on; for (b) this process listens to
-what the node publishes. Per rate and QoS (reliable depth 10, best effort): received rate,
-loss %, CPU us per message (process CPU time / messages) and latency p50/p99/p99.9 from the
-input stamp to the callback (bare) or to the arrival of ``~/phi2`` (node). Medians and ranges
-over the repetitions. Every process runs with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST.
+what the node publishes (raw subscriptions on imu/data, ~/phi2, ~/bound_deg; /diagnostics).
+The publisher's QoS is reliable (keep last 10) or best effort; each subscriber takes that
+reliability with its own queue depth: the bare subscriber at 10 and at 100, the node at 10
+and at its default (100), so that the effect of the input queue is measured, not assumed.
+Per rate, QoS and subject: received rate, loss %, CPU us per message (process CPU time /
+messages) and latency p50/p99/p99.9 from the input stamp to the callback (bare) or to the
+arrival of ``~/phi2`` (node). Medians and ranges over the repetitions. Every process runs with
+ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST.
 """
 
 import argparse
@@ -17,15 +21,23 @@ import json
 import os
 from pathlib import Path
 import statistics
+import struct
 import subprocess
 import sys
 import time
+from typing import Optional
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 
 DURATION = 2.0
+STAMP = struct.Struct('<iI')
+#: name -> (runner, subscriber queue depth; None = the node's default input depth)
+SUBJECTS = {'bare subscriber (depth 10)': ('bare', 10),
+            'bare subscriber (depth 100)': ('bare', 100),
+            'attitude_monitor (input depth 10)': ('node', 10),
+            'attitude_monitor (default input depth 100)': ('node', None)}
 MAX_COUNT = 30_000
 #: CPU pinning (``--pin``): the process under test gets its own core, the publisher and the
 #: listener share the other, so that the measured CPU and loss are the subject's.
@@ -76,7 +88,7 @@ def publisher(rate: float, count: int, reliability: str) -> None:
     rclpy.try_shutdown()
 
 
-def bare(reliability: str) -> None:
+def bare(reliability: str, depth: int) -> None:
     """Count Imu messages on EventsExecutor; report count, CPU and latency."""
     import rclpy
     from ck_attitude_monitor.ros.node import make_executor
@@ -91,7 +103,7 @@ def bare(reliability: str) -> None:
             state['first'], state['cpu0'] = now, time.process_time()
         state['last'] = now
         lat.append(now - (msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec))
-    node.create_subscription(Imu, 'imu/data_raw', cb, _qos(reliability))
+    node.create_subscription(Imu, 'imu/data_raw', cb, _qos(reliability, depth))
     ex = make_executor()
     ex.add_node(node)
     print('ready', flush=True)
@@ -122,9 +134,9 @@ def _env(domain: int) -> dict:
                 PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get('PYTHONPATH', ''))
 
 
-def run_bare(rate: float, count: int, reliability: str, domain: int) -> dict:
+def run_bare(rate: float, count: int, reliability: str, domain: int, depth: int) -> dict:
     env = _env(domain)
-    sub = subprocess.Popen([sys.executable, __file__, '_bare', reliability], env=env,
+    sub = subprocess.Popen([sys.executable, __file__, '_bare', reliability, str(depth)], env=env,
                            stdout=subprocess.PIPE, text=True, preexec_fn=_pinned(SUBJECT_CPU))
     assert sub.stdout.readline().strip() == 'ready'
     pub = subprocess.Popen([sys.executable, __file__, '_publisher', str(rate), str(count),
@@ -142,7 +154,9 @@ def _row(count, sent, received, cpu_s, lat) -> dict:
             'latency_us': {k: v / 1e3 for k, v in lat.items()}}
 
 
-def run_node(rate: float, count: int, reliability: str, domain: int) -> dict:
+def run_node(rate: float, count: int, reliability: str, domain: int,
+             depth: Optional[int]) -> dict:
+    """Run the node (input queue ``depth``, None: its default), listen to every output."""
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
     from sensor_msgs.msg import Imu
@@ -150,8 +164,9 @@ def run_node(rate: float, count: int, reliability: str, domain: int) -> dict:
     from ck_attitude_monitor.ros.node import make_executor
     env = _env(domain)
     params = ['-p', f'qos_overrides./imu/data_raw.subscription.reliability:={reliability}',
-              '-p', 'qos_overrides./imu/data_raw.subscription.depth:=10',
               '-p', 'diagnostics_period:=0.25', '-p', 'gyro_noise_density:=0.001']
+    if depth is not None:
+        params += ['-p', f'qos_overrides./imu/data_raw.subscription.depth:={depth}']
     node = subprocess.Popen([sys.executable, '-m', 'ck_attitude_monitor.ros.node', '--ros-args',
                              *params], env=env, stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL, preexec_fn=_pinned(SUBJECT_CPU))
@@ -160,10 +175,11 @@ def run_node(rate: float, count: int, reliability: str, domain: int) -> dict:
     listener = rclpy.create_node('bench_listener', context=ctx)
     state = {'stamp': None, 'lat': [], 'accepted': 0}
 
-    def on_imu(msg):
-        state['stamp'] = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+    def on_imu(raw: bytes):                  # serialized: the stamp follows the CDR header
+        sec, nanosec = STAMP.unpack_from(raw, 4)
+        state['stamp'] = sec * 1_000_000_000 + nanosec
 
-    def on_phi2(_msg):
+    def on_phi2(_raw: bytes):
         if state['stamp'] is not None:
             state['lat'].append(time.time_ns() - state['stamp'])
 
@@ -171,9 +187,12 @@ def run_node(rate: float, count: int, reliability: str, domain: int) -> dict:
         for kv in msg.status[0].values:
             if kv.key == 'samples accepted':
                 state['accepted'] = int(kv.value)
-    listener.create_subscription(Imu, 'imu/data', on_imu, _qos('reliable', 1000))
+    # raw subscriptions on every output (all outputs on), cheap for the listener
+    listener.create_subscription(Imu, 'imu/data', on_imu, _qos('reliable', 1000), raw=True)
     listener.create_subscription(Float64, 'attitude_monitor/phi2', on_phi2,
-                                 _qos('reliable', 1000))
+                                 _qos('reliable', 1000), raw=True)
+    listener.create_subscription(Float64, 'attitude_monitor/bound_deg', lambda _raw: None,
+                                 _qos('reliable', 1000), raw=True)
     listener.create_subscription(DiagnosticArray, '/diagnostics', on_diag, 10)
     ex = make_executor(ctx)
     ex.add_node(listener)
@@ -219,6 +238,7 @@ def main(argv=None) -> int:
     parser.add_argument('--rates', type=float, nargs='+', default=[1000, 2000, 5000, 10000, 0])
     parser.add_argument('--repeat', type=int, default=3)
     parser.add_argument('--qos', nargs='+', default=['reliable', 'best_effort'])
+    parser.add_argument('--subjects', nargs='+', default=list(SUBJECTS), choices=list(SUBJECTS))
     parser.add_argument('--json', help='also write the results here')
     parser.add_argument('--pin', action='store_true',
                         help='pin the subject to CPU 1, publisher and listener to CPU 0')
@@ -234,8 +254,10 @@ def main(argv=None) -> int:
     for reliability in args.qos:
         for rate in args.rates:
             count = int(min(MAX_COUNT, rate * DURATION)) if rate else MAX_COUNT
-            for target, fn in (('bare subscriber', run_bare), ('attitude_monitor', run_node)):
-                rows = [fn(rate, count, reliability, domain) for _ in range(args.repeat)]
+            for target in args.subjects:
+                kind, depth = SUBJECTS[target]
+                fn = run_bare if kind == 'bare' else run_node
+                rows = [fn(rate, count, reliability, domain, depth) for _ in range(args.repeat)]
                 s = summarize(rows)
                 results.append({'target': target, 'qos': reliability, 'rate': rate,
                                 'runs': rows, 'summary': s})
@@ -257,6 +279,6 @@ if __name__ == '__main__':
     if len(sys.argv) > 1 and sys.argv[1] == '_publisher':
         publisher(float(sys.argv[2]), int(sys.argv[3]), sys.argv[4])
     elif len(sys.argv) > 1 and sys.argv[1] == '_bare':
-        bare(sys.argv[2])
+        bare(sys.argv[2], int(sys.argv[3]))
     else:
         sys.exit(main())

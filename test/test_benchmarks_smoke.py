@@ -37,9 +37,10 @@ def test_endurance_smoke(tmp_path):
 
 def test_node_throughput_smoke(tmp_path):
     result = tmp_path / 'n.json'
+    subjects = ['bare subscriber (depth 10)', 'attitude_monitor (default input depth 100)']
     run('node_throughput.py', '--rates', '500', '--repeat', '1', '--qos', 'reliable',
-        '--json', str(result))
+        '--subjects', *subjects, '--json', str(result))
     data = json.loads(result.read_text())
-    assert {r['target'] for r in data} == {'bare subscriber', 'attitude_monitor'}
+    assert [r['target'] for r in data] == subjects
     for r in data:
         assert r['summary']['received_rate'][0] > 0

@@ -53,8 +53,7 @@ class Harness:
         self.executor.add_node(self.node)
         self.executor.add_node(self.io)
         assert spin_until(self.executor, lambda: self.pub.get_subscription_count() >= 1)
-        assert spin_until(self.executor, lambda: self.node._phi2_pub.get_subscription_count()
-                          >= 1 and self.node._imu_pub.get_subscription_count() >= 1)
+        assert spin_until(self.executor, lambda: min(self.node._readers.values()) >= 1)
 
     def send(self, stamps_ns, rates, cov0=0.0, frame='imu_link'):
         msg = Imu()
@@ -277,8 +276,39 @@ def test_runtime_change_of_k_applies_from_that_moment(harness):
         m2 == pytest.approx(3e-4 + 3 * 9e-4 * (1.0 + 0.0), rel=1e-9)
 
 
+def test_input_queue_depth_default_and_override(ros_context):
+    node = AttitudeMonitor(context=ros_context)
+    deep = AttitudeMonitor(context=ros_context, parameter_overrides=[
+        Parameter('qos_overrides./imu/data_raw.subscription.depth', value=7)])
+    try:
+        assert node._sub.qos_profile.depth == 100
+        assert node._sub.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT
+        assert deep._sub.qos_profile.depth == 7
+    finally:
+        node.destroy_node()
+        deep.destroy_node()
+
+
+def test_outputs_follow_their_subscribers(ros_context):
+    """Matched events switch each output on and off; no prediction while nobody listens."""
+    h = Harness(ros_context, RELIABLE_INPUT)
+    try:
+        stamps, rates = stream(40)
+        h.send_and_wait(stamps[:10], rates[:10])
+        assert spin_until(h.executor, lambda: len(h.bound) == 10)
+        for sub in list(h.io.subscriptions):
+            if sub.topic_name == '/attitude_monitor/bound_deg':
+                h.io.destroy_subscription(sub)
+        assert spin_until(h.executor, lambda: h.node._readers['bound'] == 0)
+        h.send_and_wait(stamps[10:20], rates[10:20])
+        assert spin_until(h.executor, lambda: len(h.phi2) == 20)
+        assert len(h.bound) == 10 and h.node._readers['phi2'] == 1
+    finally:
+        h.close()
+
+
 def test_best_effort_publisher_is_received(ros_context):
-    """Default SensorDataQoS (best effort, depth 5): paced best-effort input arrives."""
+    """Default input QoS (best effort, depth 100): paced best-effort input arrives."""
     h = Harness(ros_context, [], reliable=False)
     try:
         stamps, rates = stream(20)

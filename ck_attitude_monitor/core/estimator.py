@@ -27,7 +27,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 import enum
 import math
-from typing import Optional
+from typing import NamedTuple, Optional
 
 import numpy as np
 
@@ -104,9 +104,8 @@ class EstimatorConfig:
                 self.differentiation_time, self.formula)
 
 
-@dataclass(frozen=True)
-class Prediction:
-    """Everything the node publishes about the error, from one snapshot."""
+class Prediction(NamedTuple):
+    """Everything the node publishes about the error, from one snapshot (immutable)."""
 
     elapsed: float
     k: float
@@ -201,6 +200,7 @@ class AttitudeEstimator:
         self._offset_m2 = 0.0
         self._offset_m4 = 0.0
         self._offset_cov = np.zeros((3, 3))
+        self._offset_cov_cache = None
         self._kt_exact: Optional[float] = 0.0
         self._accepted_since_reset = 0
         self._gap_note = ''
@@ -537,10 +537,11 @@ class AttitudeEstimator:
     def _model_for(self, config: EstimatorConfig):
         """Return the noise model now (cached; a measured T follows the sample period)."""
         auto_period = config.noise_model == 'angle_white' and not config.differentiation_time
-        key = (config, self.sample_period if auto_period else None)
-        if self._model_cache is None or self._model_cache[0] != key:
-            self._model_cache = (key, config.build_model(self.sample_period))
-        return self._model_cache[1]
+        period = self.sample_period if auto_period else None
+        cache = self._model_cache
+        if cache is None or cache[0] is not config or cache[1] != period:
+            cache = self._model_cache = (config, period, config.build_model(self.sample_period))
+        return cache[2]
 
     def _segment_prediction(self, config: EstimatorConfig) -> tuple:
         model = self._model_for(config)
@@ -568,15 +569,22 @@ class AttitudeEstimator:
         if self._gap_note:
             valid, reason, bound = False, self._gap_note, math.pi
         if seg_cov is None:
-            cov = self._offset_cov.ravel().tolist()
+            c = self._offset_cov_flat
             third = seg_mom.phi2 / 3.0
-            cov[0] += third
-            cov[4] += third
-            cov[8] += third
+            cov = (c[0] + third, c[1], c[2], c[3], c[4] + third, c[5], c[6], c[7], c[8] + third)
         else:
             cov = (self._offset_cov + seg_cov).ravel().tolist()
         return Prediction(self.elapsed, model.k, model.period, mom.m2, mom.m4, mom.phi2,
                           bound, law, bool(valid), reason, tuple(cov))
+
+    @property
+    def _offset_cov_flat(self) -> tuple:
+        """Return the covariance kept from earlier noise segments, row-major (cached)."""
+        cached = self._offset_cov_cache
+        if cached is None or cached[0] is not self._offset_cov:
+            cached = self._offset_cov_cache = (self._offset_cov,
+                                               tuple(self._offset_cov.ravel().tolist()))
+        return cached[1]
 
 
 def _rotate(q: tuple, x: float, y: float, z: float) -> tuple:

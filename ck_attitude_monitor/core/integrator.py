@@ -96,36 +96,41 @@ def _startup_rotvec(times: Sequence, rates: Sequence, start: int):
                          [k * (y - x) for x, y in zip(lo, hi)], rates)
 
 
-def magnus4_weights(h0, h1, h2, start: int) -> tuple:
+def magnus4_weights(h0, h1, h2, starts: Sequence[int] = (1, 2)) -> list:
     """
-    Weights of the Magnus step over interval ``start`` (0, 1, 2) of a four-sample window.
+    Weights of the Magnus steps over intervals ``starts`` (0, 1, 2) of a four-sample window.
 
-    The window's samples are ``h0``, ``h1``, ``h2`` seconds apart (floats or arrays). With
-    ``w-+`` the cubic's values at the Gauss nodes, the step is ``theta = A + A x B`` where
-    ``A = h (w- + w+)/2 = sum a_k w_k`` and ``B = (sqrt(3)/12) h (w+ - w-) = sum b_k w_k``:
-    the same as ``h/2 (w- + w+) + (sqrt(3)/12) h^2 (w- x w+)``.
+    The window's samples are ``h0``, ``h1``, ``h2`` seconds apart (floats or arrays); the
+    Lagrange denominators are shared by the steps. With ``w-+`` the cubic's values at the Gauss
+    nodes of a step, ``theta = A + A x B`` where ``A = h (w- + w+)/2 = sum a_k w_k`` and
+    ``B = (sqrt(3)/12) h (w+ - w-) = sum b_k w_k``: the same as
+    ``h/2 (w- + w+) + (sqrt(3)/12) h^2 (w- x w+)``.
 
-    :returns: ``(a, b)``, each a list of four weights.
+    :returns: one ``(a, b)`` per start, each a list of four weights.
     """
     h01, h12 = h0 + h1, h1 + h2
     span = h01 + h2
     inv = (-1.0 / (h0 * h01 * span), 1.0 / (h0 * h1 * h12),
            -1.0 / (h01 * h1 * h2), 1.0 / (span * h12 * h2))
-    h = (h0, h1, h2)[start]
-    offset = (0.0, h0, h01)[start]                 # t_start - t_0
-    nodes = []
-    for c in (0.5 - _GAUSS_OFFSET, 0.5 + _GAUSS_OFFSET):
-        e0 = offset + c * h                        # tau - t_k, k = 0 .. 3
-        e1 = e0 - h0
-        e2 = e1 - h1
-        e3 = e2 - h2
-        p01, p23 = e0 * e1, e2 * e3
-        nodes.append((e1 * p23 * inv[0], e0 * p23 * inv[1], p01 * e3 * inv[2],
-                      p01 * e2 * inv[3]))
-    lo, hi = nodes
-    half = 0.5 * h
-    k = _MAGNUS_COMMUTATOR * h
-    return [half * (x + y) for x, y in zip(lo, hi)], [k * (y - x) for x, y in zip(lo, hi)]
+    out = []
+    for start in starts:
+        h = (h0, h1, h2)[start]
+        offset = (0.0, h0, h01)[start]             # t_start - t_0
+        nodes = []
+        for c in (0.5 - _GAUSS_OFFSET, 0.5 + _GAUSS_OFFSET):
+            e0 = offset + c * h                    # tau - t_k, k = 0 .. 3
+            e1 = e0 - h0
+            e2 = e1 - h1
+            e3 = e2 - h2
+            p01, p23 = e0 * e1, e2 * e3
+            nodes.append((e1 * p23 * inv[0], e0 * p23 * inv[1], p01 * e3 * inv[2],
+                          p01 * e2 * inv[3]))
+        lo, hi = nodes
+        half = 0.5 * h
+        k = _MAGNUS_COMMUTATOR * h
+        out.append(([half * (x + y) for x, y in zip(lo, hi)],
+                    [k * (y - x) for x, y in zip(lo, hi)]))
+    return out
 
 
 def magnus4_theta(a: Sequence, b: Sequence, rates: Sequence) -> tuple:
@@ -253,10 +258,11 @@ class AttitudeIntegrator:
             return _normalized(q)
         s0, s1, s2, s3 = self._stamps
         h0, h1, h2 = (s1 - s0) / NS_PER_S, (s2 - s1) / NS_PER_S, (s3 - s2) / NS_PER_S
-        for start in ((0, 1) if n == 3 else (1,)):
-            theta = magnus4_theta(*magnus4_weights(h0, h1, h2, start), self._rates)
+        *commits, provisional = magnus4_weights(h0, h1, h2, (0, 1, 2) if n == 3 else (1, 2))
+        for a, b in commits:
+            theta = magnus4_theta(a, b, self._rates)
             self._committed = _normalized(quat_mul_c(*self._committed, *exp_rotvec_c(*theta)))
-        theta = magnus4_theta(*magnus4_weights(h0, h1, h2, 2), self._rates)
+        theta = magnus4_theta(*provisional, self._rates)
         return _normalized(quat_mul_c(*self._committed, *exp_rotvec_c(*theta)))
 
     def update_many(self, stamps_ns: np.ndarray, rates: np.ndarray) -> np.ndarray:
@@ -309,9 +315,8 @@ class AttitudeIntegrator:
             h0, h1, h2 = h[:-2], h[1:-1], h[2:]
         commit = np.empty((n, 4))
         prov = np.empty((n, 4))
-        for target, start in ((commit, 1), (prov, 2)):
-            theta = magnus4_theta(*magnus4_weights(h0, h1, h2, start), window)
-            exp_rotvec_into(*theta, out=target)
+        for target, (a, b) in zip((commit, prov), magnus4_weights(h0, h1, h2)):
+            exp_rotvec_into(*magnus4_theta(a, b, window), out=target)
         committed = quat_cumprod(self._committed, commit)     # renormalised
         out = pair_mul(committed, prov)      # a product of two unit quaternions: |q| = 1 + O(eps)
         self._committed = tuple(committed[-1])

@@ -15,6 +15,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
 import rclpy
+from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy)
@@ -51,14 +52,19 @@ def _prepare_bound_table(probability: float) -> None:
     exact_law.quantile_psi_fast(probability, 1.0)
 
 
-def sensor_data_qos() -> QoSProfile:
+#: Input queue: an integrator must see every sample, so the queue absorbs scheduling stalls
+#: (100 ms at 1 kHz) instead of SensorDataQoS's 5; measured in benchmarks/node_throughput.py.
+INPUT_DEPTH = 100
+
+
+def input_qos() -> QoSProfile:
     """
-    Return a fresh SensorDataQoS profile (best effort, keep last 5, volatile).
+    Return a fresh sensor-data input profile (best effort, keep last :data:`INPUT_DEPTH`).
 
     Fresh because QoS overriding writes the overrides into the profile object it is given;
     rclpy's shared ``qos_profile_sensor_data`` would carry them to every later subscription.
     """
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5,
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=INPUT_DEPTH,
                       reliability=ReliabilityPolicy.BEST_EFFORT,
                       durability=DurabilityPolicy.VOLATILE)
 
@@ -99,13 +105,18 @@ class AttitudeMonitor(Node):
         self._covariance_k: Optional[float] = None
 
         self._sub = self.create_subscription(
-            Imu, INPUT_TOPIC, self._on_raw, sensor_data_qos(),
+            Imu, INPUT_TOPIC, self._on_raw, input_qos(),
             qos_overriding_options=QoSOverridingOptions.with_default_policies(), raw=True)
+        # subscriber counts from matched events: no graph query per message
+        self._readers = {'imu': 0, 'phi2': 0, 'bound': 0}
         self._imu_pub = self.create_publisher(
             Imu, OUTPUT_TOPIC, QoSProfile(depth=10),
-            qos_overriding_options=QoSOverridingOptions.with_default_policies())
-        self._phi2_pub = self.create_publisher(Float64, '~/phi2', 10)
-        self._bound_pub = self.create_publisher(Float64, '~/bound_deg', 10)
+            qos_overriding_options=QoSOverridingOptions.with_default_policies(),
+            event_callbacks=self._count_readers('imu'))
+        self._phi2_pub = self.create_publisher(Float64, '~/phi2', 10,
+                                               event_callbacks=self._count_readers('phi2'))
+        self._bound_pub = self.create_publisher(Float64, '~/bound_deg', 10,
+                                                event_callbacks=self._count_readers('bound'))
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self._reset_srv = self.create_service(Trigger, '~/reset', self._on_reset)
         self._diag_timer = self.create_timer(self._values['diagnostics_period'],
@@ -113,6 +124,11 @@ class AttitudeMonitor(Node):
         self.add_on_set_parameters_callback(self._on_set_parameters)
         settings = ', '.join(f'{k}={v!r}' for k, v in self._values.items())
         self.get_logger().info(f'started: {settings}')
+
+    def _count_readers(self, output: str) -> PublisherEventCallbacks:
+        def matched(info) -> None:
+            self._readers[output] = info.current_count
+        return PublisherEventCallbacks(matched=matched)
 
     # -- input -------------------------------------------------------------------------
     def _on_raw(self, data: bytes) -> None:
@@ -147,20 +163,17 @@ class AttitudeMonitor(Node):
 
     def _publish(self, msg: ImuView) -> None:
         """Publish the outputs that have subscribers, as serialized messages."""
-        imu_pub, phi2_pub, bound_pub = self._imu_pub, self._phi2_pub, self._bound_pub
-        want_imu = imu_pub.get_subscription_count() > 0
-        want_phi2 = phi2_pub.get_subscription_count() > 0
-        want_bound = bound_pub.get_subscription_count() > 0
-        if not (want_imu or want_phi2 or want_bound):
+        readers = self._readers
+        if not (readers['imu'] or readers['phi2'] or readers['bound']):
             return
         pred = self.estimator.prediction()
-        if want_imu:
+        if readers['imu']:
             qw, qx, qy, qz = self.estimator.attitude
-            imu_pub.publish(msg.orientation_replaced((qx, qy, qz, qw), pred.covariance))
-        if want_phi2:
-            phi2_pub.publish(float64_bytes(pred.phi2))
-        if want_bound:
-            bound_pub.publish(float64_bytes(pred.bound_deg))
+            self._imu_pub.publish(msg.orientation_replaced((qx, qy, qz, qw), pred.covariance))
+        if readers['phi2']:
+            self._phi2_pub.publish(float64_bytes(pred.phi2))
+        if readers['bound']:
+            self._bound_pub.publish(float64_bytes(pred.bound_deg))
 
     def _apply_message_covariance(self, cov0: float) -> None:
         """Take K from the driver's rate variance x the measured sample period (1 % hysteresis)."""
