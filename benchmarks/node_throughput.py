@@ -8,8 +8,11 @@ header with the send time. The second process is (a) a bare subscriber on Events
 only counts (the baseline) or (b) the node with all outputs on; for (b) this process listens to
 what the node publishes (raw subscriptions on imu/data, ~/phi2, ~/bound_deg; /diagnostics).
 The publisher's QoS is reliable (keep last 10) or best effort; each subscriber takes that
-reliability with its own queue depth: the bare subscriber at 10 and at 100, the node at 10
-and at its default (100), so that the effect of the input queue is measured, not assumed.
+reliability with its own queue depth: the bare subscriber at 10 and at 1000, the node at 10
+and at its default (1000), so that the effect of the input queue is measured, not assumed.
+Two probes run first, in the same run: how often a busy Python loop with no ROS at all is
+descheduled (the platform's stalls), and the process CPU of one publish of a serialized
+std_msgs/Float64 to a subscriber in another process (what each of the node's outputs costs).
 Per rate, QoS and subject: received rate, loss %, CPU us per message (process CPU time /
 messages) and latency p50/p99/p99.9 from the input stamp to the callback (bare) or to the
 arrival of ``~/phi2`` (node). Medians and ranges over the repetitions. Every process runs with
@@ -35,9 +38,9 @@ DURATION = 2.0
 STAMP = struct.Struct('<iI')
 #: name -> (runner, subscriber queue depth; None = the node's default input depth)
 SUBJECTS = {'bare subscriber (depth 10)': ('bare', 10),
-            'bare subscriber (depth 100)': ('bare', 100),
+            'bare subscriber (depth 1000)': ('bare', 1000),
             'attitude_monitor (input depth 10)': ('node', 10),
-            'attitude_monitor (default input depth 100)': ('node', None)}
+            'attitude_monitor (default input depth 1000)': ('node', None)}
 MAX_COUNT = 30_000
 #: CPU pinning (``--pin``): the process under test gets its own core, the publisher and the
 #: listener share the other, so that the measured CPU and loss are the subject's.
@@ -114,6 +117,66 @@ def bare(reliability: str, depth: int) -> None:
     cpu = time.process_time() - state['cpu0']
     print(json.dumps({'count': len(lat), 'cpu_s': cpu, 'latency_ns': _percentiles(lat)}),
           flush=True)
+
+
+def platform_stalls(seconds: float = 10.0) -> dict:
+    """Gaps in a busy loop of a bare Python process (no ROS): the platform's own stalls."""
+    gaps, end = [], time.perf_counter() + seconds
+    prev = time.perf_counter()
+    while prev < end:
+        now = time.perf_counter()
+        if now - prev > 0.001:
+            gaps.append(now - prev)
+        prev = now
+    return {'seconds': seconds, 'gaps_over_1ms': len(gaps),
+            'gaps_over_5ms': sum(g > 0.005 for g in gaps),
+            'stalled_fraction': sum(gaps) / seconds, 'max_ms': 1e3 * max(gaps, default=0.0)}
+
+
+def _probe_listener(reliability: str) -> None:
+    import rclpy
+    from ck_attitude_monitor.ros.node import make_executor
+    from std_msgs.msg import Float64
+    rclpy.init()
+    node = rclpy.create_node('probe_listener')
+    node.create_subscription(Float64, 'probe', lambda _raw: None, _qos(reliability, 1000),
+                             raw=True)
+    ex = make_executor()
+    ex.add_node(node)
+    print('ready', flush=True)
+    end = time.monotonic() + 30
+    while time.monotonic() < end:
+        ex.spin_once(timeout_sec=0.05)
+        if node.count_publishers('probe') == 0 and time.monotonic() > end - 25:
+            break
+
+
+def publish_cost(reliability: str, domain: int, count: int = 20000) -> float:
+    """Process CPU (us) of one serialized Float64 publish to a subscriber in another process."""
+    import rclpy
+    from rclpy.serialization import serialize_message
+    from std_msgs.msg import Float64
+    listener = subprocess.Popen([sys.executable, __file__, '_probe', reliability],
+                                env=_env(domain), stdout=subprocess.PIPE, text=True)
+    assert listener.stdout.readline().strip() == 'ready'
+    ctx = rclpy.context.Context()
+    rclpy.init(context=ctx, domain_id=domain)
+    node = rclpy.create_node('probe_publisher', context=ctx)
+    pub = node.create_publisher(Float64, 'probe', _qos(reliability))
+    try:
+        deadline = time.monotonic() + 20
+        while pub.get_subscription_count() < 1 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        time.sleep(0.5)
+        raw = serialize_message(Float64(data=1.0))
+        cpu0 = time.process_time()
+        for _ in range(count):
+            pub.publish(raw)
+        return 1e6 * (time.process_time() - cpu0) / count
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+        listener.wait(timeout=60)
 
 
 def _percentiles(values: list) -> dict:
@@ -238,6 +301,8 @@ def main(argv=None) -> int:
     parser.add_argument('--rates', type=float, nargs='+', default=[1000, 2000, 5000, 10000, 0])
     parser.add_argument('--repeat', type=int, default=3)
     parser.add_argument('--qos', nargs='+', default=['reliable', 'best_effort'])
+    parser.add_argument('--stall-probe', type=float, default=10.0,
+                        help='seconds of the platform stall probe')
     parser.add_argument('--subjects', nargs='+', default=list(SUBJECTS), choices=list(SUBJECTS))
     parser.add_argument('--json', help='also write the results here')
     parser.add_argument('--pin', action='store_true',
@@ -247,6 +312,9 @@ def main(argv=None) -> int:
     if args.pin and hasattr(os, 'sched_setaffinity'):
         os.sched_setaffinity(0, {HARNESS_CPU})
     domain = 150 + os.getpid() % 50
+    probes = {'platform_stalls': platform_stalls(args.stall_probe),
+              'publish_cpu_us': {q: publish_cost(q, domain) for q in args.qos}}
+    print(f'platform: {json.dumps(probes)}', flush=True)
     results = []
     print('| target | QoS | rate (Hz) | received (msg/s) | loss % | CPU us/msg | p50 us | '
           'p99 us | p99.9 us |')
@@ -271,13 +339,15 @@ def main(argv=None) -> int:
                       f'{cell("cpu_us_per_msg", ".0f")} | {cell("p50_us", ".0f")} | '
                       f'{cell("p99_us", ".0f")} | {cell("p99.9_us", ".0f")} |', flush=True)
     if args.json:
-        Path(args.json).write_text(json.dumps(results, indent=1))
+        Path(args.json).write_text(json.dumps({'probes': probes, 'rows': results}, indent=1))
     return 0
 
 
 if __name__ == '__main__':
     if len(sys.argv) > 1 and sys.argv[1] == '_publisher':
         publisher(float(sys.argv[2]), int(sys.argv[3]), sys.argv[4])
+    elif len(sys.argv) > 1 and sys.argv[1] == '_probe':
+        _probe_listener(sys.argv[2])
     elif len(sys.argv) > 1 and sys.argv[1] == '_bare':
         bare(sys.argv[2], int(sys.argv[3]))
     else:

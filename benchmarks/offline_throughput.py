@@ -29,6 +29,7 @@ sys.path.insert(0, str(ROOT))
 from ck_attitude_monitor import cdr  # noqa: E402, I100
 from ck_attitude_monitor.bagio import BagWriter, qos_profile  # noqa: E402
 from ck_attitude_monitor.core.estimator import AttitudeEstimator, EstimatorConfig  # noqa: E402
+from ck_attitude_monitor.core.integrator import AttitudeIntegrator  # noqa: E402
 from ck_attitude_monitor.offline import AnalysisOptions, analyze  # noqa: E402
 import numpy as np  # noqa: E402
 
@@ -123,13 +124,29 @@ def run_floor(bag: Path) -> int:
     return n
 
 
-def run_core(n: int) -> int:
+def _core_input(n: int, jitter: bool) -> tuple:
     rng = np.random.default_rng(0)
     stamps = 10**9 + np.arange(n, dtype=np.int64) * 1_000_000
-    rates = rng.normal(0, 0.5, (n, 3))
+    if jitter:                                   # +-100 us: no two spacings alike
+        stamps += rng.integers(-100_000, 100_000, n)
+    return stamps, rng.normal(0, 0.5, (n, 3))
+
+
+def run_core(n: int, jitter: bool = False) -> int:
+    """Estimator batch path: rejections, integration, moments, bound, validity."""
+    stamps, rates = _core_input(n, jitter)
     est = AttitudeEstimator(EstimatorConfig(gyro_noise_density=0.001))
     for a in range(0, n, 65536):
         est.add_samples(stamps[a:a + 65536], rates[a:a + 65536])
+    return n
+
+
+def run_integrator(n: int, jitter: bool = False) -> int:
+    """The fourth-order point-rate integrator alone."""
+    stamps, rates = _core_input(n, jitter)
+    integrator = AttitudeIntegrator()
+    for a in range(0, n, 65536):
+        integrator.update_many(stamps[a:a + 65536], rates[a:a + 65536])
     return n
 
 
@@ -189,11 +206,15 @@ def main(argv=None) -> int:
             r = results[name]
             print(f'{name:45s} {r["median"] / 1e6:8.3f} M msg/s '
                   f'[{r["min"] / 1e6:.3f} .. {r["max"] / 1e6:.3f}]', flush=True)
-        core = timed(run_core, args.messages, args.repeat)
-        results['core (integrate + moments on arrays)'] = core
-        r = results['core (integrate + moments on arrays)']
-        print(f'{"core (integrate + moments on arrays)":45s} {r["median"] / 1e6:8.3f} M '
-              f'samples/s [{r["min"] / 1e6:.3f} .. {r["max"] / 1e6:.3f}]')
+        cores = [('core (integrate + moments on arrays)', run_core, False),
+                 ('core, jittered stamps', run_core, True),
+                 ('integrator alone', run_integrator, False),
+                 ('integrator alone, jittered stamps', run_integrator, True)]
+        for name, fn, jitter in cores:
+            results[name] = r = timed(lambda n, fn=fn, j=jitter: fn(n, j), args.messages,
+                                      args.repeat)
+            print(f'{name:45s} {r["median"] / 1e6:8.3f} M samples/s '
+                  f'[{r["min"] / 1e6:.3f} .. {r["max"] / 1e6:.3f}]', flush=True)
         a = results['analyze (single topic)']['median']
         results['ratios'] = {
             'analyze / naive': a / results['(a) mcap_ros2 decode + per-message update']['median'],

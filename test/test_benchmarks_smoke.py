@@ -37,10 +37,13 @@ def test_endurance_smoke(tmp_path):
 
 def test_node_throughput_smoke(tmp_path):
     result = tmp_path / 'n.json'
-    subjects = ['bare subscriber (depth 10)', 'attitude_monitor (default input depth 100)']
+    subjects = ['bare subscriber (depth 10)', 'attitude_monitor (default input depth 1000)']
     run('node_throughput.py', '--rates', '500', '--repeat', '1', '--qos', 'reliable',
-        '--subjects', *subjects, '--json', str(result))
+        '--subjects', *subjects, '--stall-probe', '1', '--json', str(result))
     data = json.loads(result.read_text())
+    assert data['probes']['publish_cpu_us']['reliable'] > 0
+    assert data['probes']['platform_stalls']['seconds'] > 0
+    data = data['rows']
     assert [r['target'] for r in data] == subjects
     for r in data:
         assert r['summary']['received_rate'][0] > 0

@@ -281,7 +281,7 @@ def test_input_queue_depth_default_and_override(ros_context):
     deep = AttitudeMonitor(context=ros_context, parameter_overrides=[
         Parameter('qos_overrides./imu/data_raw.subscription.depth', value=7)])
     try:
-        assert node._sub.qos_profile.depth == 100
+        assert node._sub.qos_profile.depth == 1000
         assert node._sub.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT
         assert deep._sub.qos_profile.depth == 7
     finally:
@@ -308,7 +308,7 @@ def test_outputs_follow_their_subscribers(ros_context):
 
 
 def test_best_effort_publisher_is_received(ros_context):
-    """Default input QoS (best effort, depth 100): paced best-effort input arrives."""
+    """Default input QoS (best effort, depth 1000): paced best-effort input arrives."""
     h = Harness(ros_context, [], reliable=False)
     try:
         stamps, rates = stream(20)

@@ -53,8 +53,10 @@ def _prepare_bound_table(probability: float) -> None:
 
 
 #: Input queue: an integrator must see every sample, so the queue absorbs scheduling stalls
-#: (100 ms at 1 kHz) instead of SensorDataQoS's 5; measured in benchmarks/node_throughput.py.
-INPUT_DEPTH = 100
+#: (1 s at 1 kHz, 0.2 s at 5 kHz; ~350 kB) instead of SensorDataQoS's 5. On the 2-core
+#: benchmark machine a bare process is stalled for > 5 ms a few times a second and up to
+#: ~40 ms; depth 10 loses samples there (benchmarks/node_throughput.py).
+INPUT_DEPTH = 1000
 
 
 def input_qos() -> QoSProfile:
