@@ -133,7 +133,7 @@ def _core_input(n: int, jitter: bool) -> tuple:
 
 
 def run_core(n: int, jitter: bool = False) -> int:
-    """Estimator batch path: rejections, integration, moments, bound, validity."""
+    """Run the estimator batch path: rejections, integration, moments, bound, validity."""
     stamps, rates = _core_input(n, jitter)
     est = AttitudeEstimator(EstimatorConfig(gyro_noise_density=0.001))
     for a in range(0, n, 65536):
@@ -142,7 +142,7 @@ def run_core(n: int, jitter: bool = False) -> int:
 
 
 def run_integrator(n: int, jitter: bool = False) -> int:
-    """The fourth-order point-rate integrator alone."""
+    """Run the fourth-order point-rate integrator alone."""
     stamps, rates = _core_input(n, jitter)
     integrator = AttitudeIntegrator()
     for a in range(0, n, 65536):
