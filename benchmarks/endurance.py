@@ -32,6 +32,11 @@ def rss_mb() -> float:
     return float('nan')
 
 
+def _white_closed_form(k: float, t: float) -> float:
+    """``3Kt - K^2 t^2 / 4`` (white rate noise, K = gyro_noise_density^2)."""
+    return 3.0 * k * t - (k * t) ** 2 / 4.0
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split('\n')[1])
     parser.add_argument('--messages', type=int, default=3_600_000)
@@ -89,7 +94,7 @@ def main(argv=None) -> int:
             'accepted': health.accepted, 'rejected': sum(health.rejected.values()),
             'internal_errors': node._internal_errors,
             'phi2_finite': math.isfinite(pred.phi2), 'bound_finite': math.isfinite(pred.bound_deg),
-            'expected_phi2': 3e-8 * (args.messages - 1) * 1e-3,
+            'expected_phi2': _white_closed_form(1e-8, (args.messages - 1) * 1e-3),
             'phi2': pred.phi2}
     print(json.dumps(soak), flush=True)
 

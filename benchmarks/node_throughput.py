@@ -40,7 +40,9 @@ STAMP = struct.Struct('<iI')
 SUBJECTS = {'bare subscriber (depth 10)': ('bare', 10),
             'bare subscriber (depth 1000)': ('bare', 1000),
             'attitude_monitor (input depth 10)': ('node', 10),
-            'attitude_monitor (default input depth 1000)': ('node', None)}
+            'attitude_monitor (default input depth 1000)': ('node', None),
+            'attitude_monitor (no output subscribers)': ('node-quiet', None)}
+DEFAULT_SUBJECTS = list(SUBJECTS)[:4]
 MAX_COUNT = 30_000
 #: CPU pinning (``--pin``): the process under test gets its own core, the publisher and the
 #: listener share the other, so that the measured CPU and loss are the subject's.
@@ -218,8 +220,13 @@ def _row(count, sent, received, cpu_s, lat) -> dict:
 
 
 def run_node(rate: float, count: int, reliability: str, domain: int,
-             depth: Optional[int]) -> dict:
-    """Run the node (input queue ``depth``, None: its default), listen to every output."""
+             depth: Optional[int], outputs: bool = True) -> dict:
+    """
+    Run the node (input queue ``depth``, None: its default), listen to every output.
+
+    ``outputs=False``: only /diagnostics is subscribed (the node then skips its outputs), to
+    measure what the outputs cost; there is no latency then.
+    """
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
     from sensor_msgs.msg import Imu
@@ -250,18 +257,18 @@ def run_node(rate: float, count: int, reliability: str, domain: int,
         for kv in msg.status[0].values:
             if kv.key == 'samples accepted':
                 state['accepted'] = int(kv.value)
-    # raw subscriptions on every output (all outputs on), cheap for the listener
-    listener.create_subscription(Imu, 'imu/data', on_imu, _qos('reliable', 1000), raw=True)
-    listener.create_subscription(Float64, 'attitude_monitor/phi2', on_phi2,
-                                 _qos('reliable', 1000), raw=True)
-    listener.create_subscription(Float64, 'attitude_monitor/bound_deg', lambda _raw: None,
-                                 _qos('reliable', 1000), raw=True)
+    if outputs:     # raw subscriptions on every output (all outputs on), cheap for the listener
+        listener.create_subscription(Imu, 'imu/data', on_imu, _qos('reliable', 1000), raw=True)
+        listener.create_subscription(Float64, 'attitude_monitor/phi2', on_phi2,
+                                     _qos('reliable', 1000), raw=True)
+        listener.create_subscription(Float64, 'attitude_monitor/bound_deg', lambda _raw: None,
+                                     _qos('reliable', 1000), raw=True)
     listener.create_subscription(DiagnosticArray, '/diagnostics', on_diag, 10)
     ex = make_executor(ctx)
     ex.add_node(listener)
     try:
         deadline = time.monotonic() + 30
-        while listener.count_publishers('attitude_monitor/phi2') < 1:
+        while listener.count_publishers('/diagnostics') < 1:
             ex.spin_once(timeout_sec=0.05)
             if time.monotonic() > deadline:
                 raise RuntimeError('the node did not start')
@@ -303,7 +310,8 @@ def main(argv=None) -> int:
     parser.add_argument('--qos', nargs='+', default=['reliable', 'best_effort'])
     parser.add_argument('--stall-probe', type=float, default=10.0,
                         help='seconds of the platform stall probe')
-    parser.add_argument('--subjects', nargs='+', default=list(SUBJECTS), choices=list(SUBJECTS))
+    parser.add_argument('--subjects', nargs='+', default=DEFAULT_SUBJECTS,
+                        choices=list(SUBJECTS))
     parser.add_argument('--json', help='also write the results here')
     parser.add_argument('--pin', action='store_true',
                         help='pin the subject to CPU 1, publisher and listener to CPU 0')
@@ -324,8 +332,13 @@ def main(argv=None) -> int:
             count = int(min(MAX_COUNT, rate * DURATION)) if rate else MAX_COUNT
             for target in args.subjects:
                 kind, depth = SUBJECTS[target]
-                fn = run_bare if kind == 'bare' else run_node
-                rows = [fn(rate, count, reliability, domain, depth) for _ in range(args.repeat)]
+                if kind == 'bare':
+                    rows = [run_bare(rate, count, reliability, domain, depth)
+                            for _ in range(args.repeat)]
+                else:
+                    rows = [run_node(rate, count, reliability, domain, depth,
+                                     outputs=kind == 'node')
+                            for _ in range(args.repeat)]
                 s = summarize(rows)
                 results.append({'target': target, 'qos': reliability, 'rate': rate,
                                 'runs': rows, 'summary': s})

@@ -47,3 +47,10 @@ def test_node_throughput_smoke(tmp_path):
     assert [r['target'] for r in data] == subjects
     for r in data:
         assert r['summary']['received_rate'][0] > 0
+
+
+def test_accuracy_smoke(tmp_path):
+    run('accuracy.py', '--realizations', '400', '--out', str(tmp_path), '--no-readme')
+    text = (tmp_path / 'accuracy.md').read_text()
+    assert 'White rate noise' in text and 'classical coning' in text
+    assert (tmp_path / 'accuracy.png').stat().st_size > 0
