@@ -62,6 +62,26 @@ def test_batch_equals_streaming_on_a_dirty_stream(rng, config):
     assert h.resets == (2 if config.gap_policy == 'reset' else 1)
 
 
+def test_batch_equals_streaming_with_dense_events(rng):
+    """Gaps and time jumps every few samples across the search windows of the batch path."""
+    n = 6000
+    steps = rng.integers(4 * MS, 6 * MS, n)
+    steps[rng.random(n) < 0.05] = 300 * MS          # gaps
+    stamps = np.cumsum(steps).astype(np.int64) + 10**12
+    jumps = np.flatnonzero(rng.random(n) < 0.005)
+    for j in jumps:                                  # backward jumps beyond 1 s: resets
+        stamps[j:] -= 3000 * MS
+    rates = rng.normal(0.0, 0.5, (n, 3))
+    stream_est, batch_est = AttitudeEstimator(), AttitudeEstimator()
+    stream = feed(stream_est, stamps, rates)
+    r = batch_est.add_samples(stamps, rates)
+    batch = np.column_stack([r.attitude, r.m2, r.m4, r.phi2, r.bound_rad, r.series_valid,
+                             r.covariance])
+    np.testing.assert_allclose(batch, stream, rtol=1e-12, atol=1e-15)
+    assert batch_est.health == stream_est.health
+    assert stream_est.health.gaps > 100 and stream_est.health.resets >= 10
+
+
 def test_rejections_are_never_integrated():
     est = AttitudeEstimator()
     assert est.add_sample(1 * MS, 0.0, 0.0, 1.0) is None

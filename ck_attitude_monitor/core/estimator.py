@@ -408,17 +408,24 @@ class AttitudeEstimator:
         Length of the leading span free of events, whether an event ends it, and ``prev``.
 
         ``prev[i]`` is the last accepted stamp before sample i (the running maximum of the
-        order-valid stamps), valid up to the first event.
+        order-valid stamps), valid up to the first event. Searched in windows growing 8-fold
+        from 1024 samples, so that a batch with many events costs O(N), not O(N x events).
         """
-        cand = static < 0
-        masked = np.where(cand, stamps, np.iinfo(np.int64).min)
-        prev = np.maximum.accumulate(np.concatenate([[self._last_ns], masked]))[:-1]
-        jump = cand & ((prev - stamps) > self.config.backward_jump_reset * NS_PER_S)
-        gap = cand & ((stamps - prev) > self.config.max_gap * NS_PER_S)
-        events = np.flatnonzero(jump | gap)
-        if events.size:
-            return int(events[0]), True, prev
-        return len(stamps), False, prev
+        n = len(stamps)
+        window = 1024
+        while True:
+            w = min(n, window)
+            cand = static[:w] < 0
+            masked = np.where(cand, stamps[:w], np.iinfo(np.int64).min)
+            prev = np.maximum.accumulate(np.concatenate([[self._last_ns], masked]))[:-1]
+            jump = cand & ((prev - stamps[:w]) > self.config.backward_jump_reset * NS_PER_S)
+            gap = cand & ((stamps[:w] - prev) > self.config.max_gap * NS_PER_S)
+            events = np.flatnonzero(jump | gap)
+            if events.size:
+                return int(events[0]), True, prev
+            if w == n:
+                return n, False, prev
+            window *= 8
 
     def _run_span(self, a: int, b: int, stamps: np.ndarray, rates: np.ndarray,
                   static: np.ndarray, prev: np.ndarray):
