@@ -307,6 +307,43 @@ def test_outputs_follow_their_subscribers(ros_context):
         h.close()
 
 
+def test_outputs_without_matched_events_fall_back_to_graph_queries(ros_context, monkeypatch):
+    """A middleware without publisher matched events: outputs are still published."""
+    from rclpy.event_handler import UnsupportedEventTypeError
+    from rclpy.node import Node
+    original = Node.create_publisher
+
+    def no_matched_events(self, *args, event_callbacks=None, **kw):
+        if event_callbacks is not None and event_callbacks.matched is not None:
+            raise UnsupportedEventTypeError('matched events unsupported (simulated)')
+        return original(self, *args, **kw)
+    monkeypatch.setattr(Node, 'create_publisher', no_matched_events)
+    node = AttitudeMonitor(context=ros_context, parameter_overrides=RELIABLE_INPUT)
+    monkeypatch.setattr(Node, 'create_publisher', original)
+    try:
+        assert set(node._readers.values()) == {None}
+        io = rclpy_node(ros_context)
+        phi2 = []
+        io.create_subscription(Float64, 'attitude_monitor/phi2', lambda m: phi2.append(m.data),
+                               100)
+        pub = io.create_publisher(Imu, 'imu/data_raw', QoSProfile(depth=100))
+        ex = make_executor(ros_context)
+        ex.add_node(node)
+        ex.add_node(io)
+        assert spin_until(ex, lambda: node._phi2_pub.get_subscription_count() >= 1
+                          and pub.get_subscription_count() >= 1)
+        msg = Imu()
+        for s in stream(5)[0]:
+            ns_to_stamp(int(s), msg.header.stamp)
+            msg.angular_velocity.z = 0.1
+            pub.publish(msg)
+        assert spin_until(ex, lambda: len(phi2) == 5)
+        ex.shutdown(timeout_sec=1.0)
+        io.destroy_node()
+    finally:
+        node.destroy_node()
+
+
 def test_best_effort_publisher_is_received(ros_context):
     """Default input QoS (best effort, depth 1000): paced best-effort input arrives."""
     h = Harness(ros_context, [], reliable=False)

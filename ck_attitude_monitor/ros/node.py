@@ -15,7 +15,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
 import rclpy
-from rclpy.event_handler import PublisherEventCallbacks
+from rclpy.event_handler import PublisherEventCallbacks, UnsupportedEventTypeError
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy)
@@ -111,14 +111,10 @@ class AttitudeMonitor(Node):
             qos_overriding_options=QoSOverridingOptions.with_default_policies(), raw=True)
         # subscriber counts from matched events: no graph query per message
         self._readers = {'imu': 0, 'phi2': 0, 'bound': 0}
-        self._imu_pub = self.create_publisher(
-            Imu, OUTPUT_TOPIC, QoSProfile(depth=10),
-            qos_overriding_options=QoSOverridingOptions.with_default_policies(),
-            event_callbacks=self._count_readers('imu'))
-        self._phi2_pub = self.create_publisher(Float64, '~/phi2', 10,
-                                               event_callbacks=self._count_readers('phi2'))
-        self._bound_pub = self.create_publisher(Float64, '~/bound_deg', 10,
-                                                event_callbacks=self._count_readers('bound'))
+        self._imu_pub = self._output('imu', Imu, OUTPUT_TOPIC, QoSProfile(depth=10),
+                                     QoSOverridingOptions.with_default_policies())
+        self._phi2_pub = self._output('phi2', Float64, '~/phi2', QoSProfile(depth=10))
+        self._bound_pub = self._output('bound', Float64, '~/bound_deg', QoSProfile(depth=10))
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self._reset_srv = self.create_service(Trigger, '~/reset', self._on_reset)
         self._diag_timer = self.create_timer(self._values['diagnostics_period'],
@@ -127,10 +123,26 @@ class AttitudeMonitor(Node):
         settings = ', '.join(f'{k}={v!r}' for k, v in self._values.items())
         self.get_logger().info(f'started: {settings}')
 
-    def _count_readers(self, output: str) -> PublisherEventCallbacks:
+    def _output(self, output: str, msg_type, topic: str, qos: QoSProfile,
+                overriding: Optional[QoSOverridingOptions] = None):
+        """
+        Create an output publisher whose subscriber count follows its matched events.
+
+        A middleware without matched events gets a plain publisher, counted by a graph query
+        per message instead (:meth:`_wanted`).
+        """
         def matched(info) -> None:
             self._readers[output] = info.current_count
-        return PublisherEventCallbacks(matched=matched)
+        try:
+            return self.create_publisher(msg_type, topic, qos, qos_overriding_options=overriding,
+                                         event_callbacks=PublisherEventCallbacks(matched=matched))
+        except UnsupportedEventTypeError:
+            self._readers[output] = None
+            return self.create_publisher(msg_type, topic, qos, qos_overriding_options=overriding)
+
+    def _wanted(self, output: str, publisher) -> bool:
+        count = self._readers[output]
+        return (publisher.get_subscription_count() if count is None else count) > 0
 
     # -- input -------------------------------------------------------------------------
     def _on_raw(self, data: bytes) -> None:
@@ -165,16 +177,18 @@ class AttitudeMonitor(Node):
 
     def _publish(self, msg: ImuView) -> None:
         """Publish the outputs that have subscribers, as serialized messages."""
-        readers = self._readers
-        if not (readers['imu'] or readers['phi2'] or readers['bound']):
+        want_imu = self._wanted('imu', self._imu_pub)
+        want_phi2 = self._wanted('phi2', self._phi2_pub)
+        want_bound = self._wanted('bound', self._bound_pub)
+        if not (want_imu or want_phi2 or want_bound):
             return
         pred = self.estimator.prediction()
-        if readers['imu']:
+        if want_imu:
             qw, qx, qy, qz = self.estimator.attitude
             self._imu_pub.publish(msg.orientation_replaced((qx, qy, qz, qw), pred.covariance))
-        if readers['phi2']:
+        if want_phi2:
             self._phi2_pub.publish(float64_bytes(pred.phi2))
-        if readers['bound']:
+        if want_bound:
             self._bound_pub.publish(float64_bytes(pred.bound_deg))
 
     def _apply_message_covariance(self, cov0: float) -> None:
