@@ -2,8 +2,9 @@
 Cayley-Klein (SU(2)) / unit-quaternion algebra in the conventions of :mod:`.conventions`.
 
 Array functions take quaternions as ``(..., 4)`` arrays ``[w, x, y, z]``. The ``*_c``
-functions take components separately and work unchanged on Python floats (the streaming
-path) and on numpy arrays (the batch path), so both paths evaluate the same formulas.
+functions take components separately: :func:`quat_mul_c` works unchanged on Python floats
+(the streaming path) and numpy arrays (the batch path); :func:`exp_rotvec_c` (floats) and
+:func:`exp_rotvec_into` (arrays) evaluate the same formulas.
 """
 
 import math
@@ -35,28 +36,21 @@ def _taylor_c(a2):
     return 1.0 + a2 * (a2 * (1.0 / 384.0) - 0.125)
 
 
-def exp_rotvec_c(tx, ty, tz, xp=math):
+def exp_rotvec_c(tx: float, ty: float, tz: float) -> tuple:
     """
     Return the unit quaternion of a rotation vector: ``[cos(|t|/2), sin(|t|/2) t/|t|]``.
 
-    Uses the Taylor branch of ``sin(|t|/2)/|t|`` below :data:`SMALL_ANGLE`.
-
-    :param xp: ``math`` for floats, ``numpy`` for arrays.
+    Uses the Taylor branch of ``sin(|t|/2)/|t|`` below :data:`SMALL_ANGLE`. Floats; the array
+    form is :func:`exp_rotvec_into`.
     """
     a2 = tx * tx + ty * ty + tz * tz
-    a = xp.sqrt(a2)
-    if xp is math:
-        if a < SMALL_ANGLE:
-            k = _taylor_k(a2)
-            c = _taylor_c(a2)
-        else:
-            k = math.sin(0.5 * a) / a
-            c = math.cos(0.5 * a)
+    a = math.sqrt(a2)
+    if a < SMALL_ANGLE:
+        k = _taylor_k(a2)
+        c = _taylor_c(a2)
     else:
-        small = a < SMALL_ANGLE
-        safe = np.where(small, 1.0, a)
-        k = np.where(small, _taylor_k(a2), np.sin(0.5 * safe) / safe)
-        c = np.where(small, _taylor_c(a2), np.cos(0.5 * a))
+        k = math.sin(0.5 * a) / a
+        c = math.cos(0.5 * a)
     return c, k * tx, k * ty, k * tz
 
 
@@ -133,8 +127,10 @@ def quat_normalize(q: np.ndarray) -> np.ndarray:
 def exp_rotvec(theta: np.ndarray) -> np.ndarray:
     """Quaternion ``exp(theta/2)`` of ``(..., 3)`` rotation vectors (small-angle branch)."""
     theta = np.asarray(theta, dtype=float)
-    comps = exp_rotvec_c(theta[..., 0], theta[..., 1], theta[..., 2], xp=np)
-    return np.stack(comps, axis=-1)
+    flat = theta.reshape(-1, 3)
+    out = np.empty((len(flat), 4))
+    exp_rotvec_into(flat[:, 0], flat[:, 1], flat[:, 2], out=out)
+    return out.reshape(theta.shape[:-1] + (4,))
 
 
 def rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
