@@ -50,7 +50,7 @@ class RateSemantics(enum.Enum):
 
 
 def _lagrange_weights(times: Sequence, taus: Sequence) -> list:
-    """Weights of the Lagrange polynomial through ``times`` at each of ``taus``."""
+    """Weights of the Lagrange polynomial through ``times`` at each of ``taus`` (start-up)."""
     m = len(times)
     denoms = []
     for i in range(m):
@@ -62,12 +62,6 @@ def _lagrange_weights(times: Sequence, taus: Sequence) -> list:
     out = []
     for tau in taus:
         diff = [tau - t for t in times]
-        if m == 4:
-            d0, d1, d2, d3 = diff
-            p01, p23 = d0 * d1, d2 * d3
-            out.append([d1 * p23 / denoms[0], d0 * p23 / denoms[1],
-                        p01 * d3 / denoms[2], p01 * d2 / denoms[3]])
-            continue
         row = []
         for i in range(m):
             w = 1.0 / denoms[i]
@@ -90,10 +84,14 @@ def _startup_rotvec(times: Sequence, rates: Sequence, start: int):
     h = times[start + 1] - a
     rel = [t - a for t in times]
     lo, hi = _lagrange_weights(rel, ((0.5 - _GAUSS_OFFSET) * h, (0.5 + _GAUSS_OFFSET) * h))
+    return magnus4_theta(*_step_weights(lo, hi, h), rates)
+
+
+def _step_weights(lo: Sequence, hi: Sequence, h) -> tuple:
+    """Return ``(a, b)`` of :func:`magnus4_weights` from the weights at the two Gauss nodes."""
     half = 0.5 * h
     k = _MAGNUS_COMMUTATOR * h
-    return magnus4_theta([half * (x + y) for x, y in zip(lo, hi)],
-                         [k * (y - x) for x, y in zip(lo, hi)], rates)
+    return [half * (x + y) for x, y in zip(lo, hi)], [k * (y - x) for x, y in zip(lo, hi)]
 
 
 def magnus4_weights(h0, h1, h2, starts: Sequence[int] = (1, 2)) -> list:
@@ -125,11 +123,7 @@ def magnus4_weights(h0, h1, h2, starts: Sequence[int] = (1, 2)) -> list:
             p01, p23 = e0 * e1, e2 * e3
             nodes.append((e1 * p23 * inv[0], e0 * p23 * inv[1], p01 * e3 * inv[2],
                           p01 * e2 * inv[3]))
-        lo, hi = nodes
-        half = 0.5 * h
-        k = _MAGNUS_COMMUTATOR * h
-        out.append(([half * (x + y) for x, y in zip(lo, hi)],
-                    [k * (y - x) for x, y in zip(lo, hi)]))
+        out.append(_step_weights(*nodes, h))
     return out
 
 
