@@ -199,8 +199,7 @@ class AttitudeEstimator:
         self._segment = _Segment(None)
         self._offset_m2 = 0.0
         self._offset_m4 = 0.0
-        self._offset_cov = np.zeros((3, 3))
-        self._offset_cov_cache = None
+        self._set_offset_cov(np.zeros((3, 3)))
         self._kt_exact: Optional[float] = 0.0
         self._accepted_since_reset = 0
         self._gap_note = ''
@@ -227,9 +226,9 @@ class AttitudeEstimator:
             self._offset_m2 += pred[0].m2
             self._offset_m4 += pred[0].m4
             if pred[2] is None:
-                self._offset_cov = self._offset_cov + (pred[0].phi2 / 3.0) * np.eye(3)
+                self._set_offset_cov(self._offset_cov + (pred[0].phi2 / 3.0) * np.eye(3))
             else:
-                self._offset_cov = self._offset_cov + pred[2]
+                self._set_offset_cov(self._offset_cov + pred[2])
             seg_kt = pred[1]
             self._kt_exact = (None if self._kt_exact is None or seg_kt is None
                               else self._kt_exact + seg_kt)
@@ -584,14 +583,10 @@ class AttitudeEstimator:
         return Prediction(self.elapsed, model.k, model.period, mom.m2, mom.m4, mom.phi2,
                           bound, law, bool(valid), reason, tuple(cov))
 
-    @property
-    def _offset_cov_flat(self) -> tuple:
-        """Return the covariance kept from earlier noise segments, row-major (cached)."""
-        cached = self._offset_cov_cache
-        if cached is None or cached[0] is not self._offset_cov:
-            cached = self._offset_cov_cache = (self._offset_cov,
-                                               tuple(self._offset_cov.ravel().tolist()))
-        return cached[1]
+    def _set_offset_cov(self, cov: np.ndarray) -> None:
+        """Keep the covariance of earlier noise segments, also row-major as a tuple."""
+        self._offset_cov = cov
+        self._offset_cov_flat = tuple(cov.ravel().tolist())
 
 
 def _rotate(q: tuple, x: float, y: float, z: float) -> tuple:
