@@ -407,8 +407,8 @@ class McapScanner:
                 cid, _, log_time = unpack('<HIQ', records, start)
                 cids.append(cid)
                 times.append(log_time)
-                offsets.append(start + 22)
-                sizes.append(length - 22)
+                offsets.append(pos + _MESSAGE_HEAD)
+                sizes.append(start + length - pos - _MESSAGE_HEAD)
             else:
                 self._other_record(op, records[start:start + length])
             pos = start + length
@@ -465,8 +465,8 @@ def _check_pattern(records: bytes, starts: list, sizes: list) -> Optional[Messag
         fields.append((head[:, 9:11].copy().view('<u2').reshape(-1),
                        head[:, 15:23].copy().view('<u8').reshape(-1)))
     count = periods * len(sizes) + tail
-    order = np.empty((periods + 1, len(sizes)), np.int64)
-    cids, times = order.copy(), order.copy()
+    cids = np.empty((periods + 1, len(sizes)), np.int64)     # (period, position in pattern)
+    times = np.empty_like(cids)
     for j, (cid, t) in enumerate(fields):
         cids[:len(cid), j] = cid
         times[:len(t), j] = t
