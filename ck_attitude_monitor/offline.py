@@ -246,8 +246,8 @@ def analyze(path, config: EstimatorConfig, opts: AnalysisOptions) -> dict:
         frame = pending[-1][3]
         pending.clear()
         resets = est.health.resets
-        gyro = values[:, gyro_columns]
-        result = est.add_samples(stamps, gyro[:, :3], gyro[:, 3] != -1.0)
+        rate_block = values[:, gyro_columns]         # wx, wy, wz, covariance[0]
+        result = est.add_samples(stamps, rate_block[:, :3], rate_block[:, 3] != -1.0)
         if len(result.index):
             if state['first_log'] is None or est.health.resets != resets:
                 state['first_log'] = _first_log_after_last_reset(est, result, log_times,
