@@ -53,3 +53,40 @@ def spin_until(executor, predicate, timeout: float = 10.0, step: float = 0.01) -
             return True
         executor.spin_once(timeout_sec=step)
     return bool(predicate())
+
+
+class MonitorHarness:
+    """The monitor node and a listener recording every output, on one executor."""
+
+    def __init__(self, ctx, overrides=(), depth: int = 5000) -> None:
+        from ck_attitude_monitor.ros.node import AttitudeMonitor, make_executor
+        from diagnostic_msgs.msg import DiagnosticArray
+        from rclpy.node import Node
+        from sensor_msgs.msg import Imu
+        from std_msgs.msg import Float64
+        self.ctx = ctx
+        self.node = AttitudeMonitor(context=ctx, parameter_overrides=list(overrides))
+        self.io = Node('test_io', context=ctx)
+        self.phi2, self.bound, self.imu, self.diag = [], [], [], []
+        subscribe = self.io.create_subscription
+        subscribe(Float64, 'attitude_monitor/phi2', lambda m: self.phi2.append(m.data), depth)
+        subscribe(Float64, 'attitude_monitor/bound_deg', lambda m: self.bound.append(m.data),
+                  depth)
+        subscribe(Imu, 'imu/data', self.imu.append, depth)
+        subscribe(DiagnosticArray, '/diagnostics', self.diag.append, 100)
+        self.executor = make_executor(ctx)
+        self.executor.add_node(self.node)
+        self.executor.add_node(self.io)
+        # the node publishes an output once its matched event has counted a subscriber
+        assert spin_until(self.executor, lambda: min(self.node._readers.values()) >= 1)
+
+    def processed(self) -> int:
+        """Return the samples the node has accepted or rejected."""
+        h = self.node.estimator.health
+        return h.accepted + sum(h.rejected.values())
+
+    def close(self) -> None:
+        """Stop the executor and destroy both nodes."""
+        self.executor.shutdown(timeout_sec=1.0)
+        self.node.destroy_node()
+        self.io.destroy_node()

@@ -12,8 +12,8 @@ from ck_attitude_monitor.core.integrator import integrate
 from ck_attitude_monitor.params import estimator_config
 from ck_attitude_monitor.ros.convert import ns_to_stamp
 from ck_attitude_monitor.ros.node import AttitudeMonitor, make_executor
-from conftest import spin_until
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from conftest import MonitorHarness, spin_until
+from diagnostic_msgs.msg import DiagnosticStatus
 import numpy as np
 import pytest
 from rclpy.parameter import Parameter
@@ -32,28 +32,15 @@ RELIABLE_INPUT = [
 ]
 
 
-class Harness:
-    """A monitor node, a driver-like publisher and listeners, all on one executor."""
+class Harness(MonitorHarness):
+    """The monitor and its listener, plus a driver-like publisher on the same executor."""
 
     def __init__(self, ctx, overrides=(), reliable=True):
-        self.ctx = ctx
-        self.node = AttitudeMonitor(context=ctx, parameter_overrides=list(overrides))
-        self.io = rclpy_node(ctx)
+        super().__init__(ctx, overrides)
         qos = QoSProfile(depth=2000, reliability=ReliabilityPolicy.RELIABLE if reliable
                          else ReliabilityPolicy.BEST_EFFORT)
         self.pub = self.io.create_publisher(Imu, 'imu/data_raw', qos)
-        self.phi2, self.bound, self.imu, self.diag = [], [], [], []
-        self.io.create_subscription(Float64, 'attitude_monitor/phi2',
-                                    lambda m: self.phi2.append(m.data), 5000)
-        self.io.create_subscription(Float64, 'attitude_monitor/bound_deg',
-                                    lambda m: self.bound.append(m.data), 5000)
-        self.io.create_subscription(Imu, 'imu/data', self.imu.append, 5000)
-        self.io.create_subscription(DiagnosticArray, '/diagnostics', self.diag.append, 100)
-        self.executor = make_executor(ctx)
-        self.executor.add_node(self.node)
-        self.executor.add_node(self.io)
         assert spin_until(self.executor, lambda: self.pub.get_subscription_count() >= 1)
-        assert spin_until(self.executor, lambda: min(self.node._readers.values()) >= 1)
 
     def send(self, stamps_ns, rates, cov0=0.0, frame='imu_link'):
         msg = Imu()
@@ -65,10 +52,6 @@ class Harness:
             msg.angular_velocity_covariance[0] = cov0
             self.pub.publish(msg)
 
-    def processed(self):
-        h = self.node.estimator.health
-        return h.accepted + sum(h.rejected.values())
-
     def send_and_wait(self, stamps_ns, rates, chunk=200, **kw):
         target = self.processed() + len(stamps_ns)
         for a in range(0, len(stamps_ns), chunk):
@@ -76,11 +59,6 @@ class Harness:
             assert spin_until(self.executor, lambda: self.processed() >= min(
                 target, target - len(stamps_ns) + a + chunk), timeout=20)
         return target
-
-    def close(self):
-        self.executor.shutdown(timeout_sec=1.0)
-        self.node.destroy_node()
-        self.io.destroy_node()
 
 
 def rclpy_node(ctx):

@@ -14,13 +14,10 @@ import sys
 from ck_attitude_monitor.bagio import BagReader
 from ck_attitude_monitor.cli import main
 from ck_attitude_monitor.scenarios import IMU_TOPIC, scenario_of, SCENARIOS
-from conftest import spin_until
-from diagnostic_msgs.msg import DiagnosticArray
+from conftest import MonitorHarness, spin_until
 import numpy as np
 import pytest
 from rclpy.parameter import Parameter
-from sensor_msgs.msg import Imu
-from std_msgs.msg import Float64
 
 ROOT = Path(__file__).resolve().parents[1]
 BAGS = ROOT / 'bags'
@@ -33,33 +30,6 @@ RELIABLE = [
 def bag_parameters(name):
     scenario = scenario_of(BagReader(BAGS / name).metadata)
     return scenario.node_parameters()
-
-
-class Listener:
-    """The running node plus subscribers to its outputs."""
-
-    def __init__(self, ctx, params):
-        from rclpy.node import Node
-        from ck_attitude_monitor.ros.node import AttitudeMonitor, make_executor
-        self.node = AttitudeMonitor(context=ctx, parameter_overrides=params)
-        self.io = Node('replay_listener', context=ctx)
-        self.phi2, self.imu, self.diag = [], [], []
-        self.io.create_subscription(Float64, 'attitude_monitor/phi2',
-                                    lambda m: self.phi2.append(m.data), 20000)
-        self.io.create_subscription(Imu, 'imu/data', self.imu.append, 20000)
-        self.io.create_subscription(DiagnosticArray, '/diagnostics', self.diag.append, 100)
-        self.executor = make_executor(ctx)
-        self.executor.add_node(self.node)
-        self.executor.add_node(self.io)
-
-    def processed(self):
-        h = self.node.estimator.health
-        return h.accepted + sum(h.rejected.values())
-
-    def close(self):
-        self.executor.shutdown(timeout_sec=1.0)
-        self.node.destroy_node()
-        self.io.destroy_node()
 
 
 def replay(bag, domain_id, tmp_path, *extra):
@@ -88,8 +58,8 @@ def analyze_csv(bag, params, tmp_path, capsys):
 
 def run_replay(name, ctx, domain_id, tmp_path, capsys, extra_params=(), extra_args=()):
     params = bag_parameters(name)
-    listener = Listener(ctx, RELIABLE + [Parameter(k, value=v) for k, v in params.items()]
-                        + list(extra_params))
+    listener = MonitorHarness(ctx, RELIABLE + [Parameter(k, value=v) for k, v in params.items()]
+                              + list(extra_params), depth=20000)
     try:
         proc = replay(BAGS / name, domain_id, tmp_path, *extra_args)
         total = BagReader(BAGS / name).topics[IMU_TOPIC]['count']
@@ -150,8 +120,9 @@ def test_replay_with_clock_and_sim_time(ros_context, domain_id, tmp_path, capsys
 def test_replay_loop_jumps_back_and_the_node_resets(ros_context, domain_id, tmp_path, capsys):
     """--loop (twice): the clock jumps back at the restart and the node resets once."""
     params = bag_parameters('static_white')
-    listener = Listener(ros_context, RELIABLE + [Parameter(k, value=v)
-                                                 for k, v in params.items()])
+    listener = MonitorHarness(ros_context, RELIABLE + [Parameter(k, value=v)
+                                                       for k, v in params.items()],
+                              depth=20000)
     try:
         proc = replay(BAGS / 'static_white', domain_id, tmp_path, '--fast', '--loop',
                       '--max-loops', '2')
