@@ -146,11 +146,13 @@ def _probe_listener(reliability: str) -> None:
     ex = make_executor()
     ex.add_node(node)
     print('ready', flush=True)
-    end = time.monotonic() + 30
-    while time.monotonic() < end:
+    end, seen = time.monotonic() + 30, False
+    while time.monotonic() < end:             # until the probe publisher came and went
         ex.spin_once(timeout_sec=0.05)
-        if node.count_publishers('probe') == 0 and time.monotonic() > end - 25:
+        present = node.count_publishers('probe') > 0
+        if seen and not present:
             break
+        seen = seen or present
 
 
 def publish_cost(reliability: str, domain: int, count: int = 20000) -> float:
