@@ -331,10 +331,12 @@ def main(args=None) -> int:
         # a second SIGINT/SIGTERM during clean-up must not turn into a traceback
         signal.signal(signal.SIGINT, signal.SIG_IGN)
         signal.signal(signal.SIGTERM, signal.SIG_IGN)
-        if executor is not None:
-            executor.shutdown(timeout_sec=1.0)
+        if executor is not None and node is not None:
+            executor.remove_node(node)       # detach before destroying: no callbacks left
         if node is not None:
             node.destroy_node()
+        if executor is not None:
+            executor.shutdown(timeout_sec=1.0)
         rclpy.try_shutdown()
     return code
 
