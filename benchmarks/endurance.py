@@ -49,7 +49,7 @@ def main(argv=None) -> int:
     from sensor_msgs.msg import Imu
     from std_msgs.msg import Float64
     from std_srvs.srv import Trigger
-    from ck_attitude_monitor.ros.node import AttitudeMonitor, make_executor
+    from ck_attitude_monitor.ros.node import AttitudeMonitor, close, make_executor
     ctx = rclpy.context.Context()
     rclpy.init(context=ctx, domain_id=190 + os.getpid() % 30)
     node = AttitudeMonitor(context=ctx, parameter_overrides=[
@@ -147,13 +147,10 @@ def main(argv=None) -> int:
     print(json.dumps(fuzz), flush=True)
     if args.json:
         Path(args.json).write_text(json.dumps({'soak': soak, 'fuzz': fuzz}, indent=1))
-    ex.shutdown(timeout_sec=1.0)
     ok = (soak['unit_norm_error'] < 1e-12 and soak['accepted'] == args.messages
           and soak['phi2_finite'] and fuzz['processed'] == args.fuzz and reset_ok
           and len(received) >= 5 and node._internal_errors == 0)
-    node.destroy_node()
-    client_node.destroy_node()
-    sink.destroy_node()
+    close(ex, node, client_node, sink)
     rclpy.try_shutdown(context=ctx)
     return 0 if ok else 1
 

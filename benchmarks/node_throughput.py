@@ -233,7 +233,7 @@ def run_node(rate: float, count: int, reliability: str, domain: int,
     from diagnostic_msgs.msg import DiagnosticArray
     from sensor_msgs.msg import Imu
     from std_msgs.msg import Float64
-    from ck_attitude_monitor.ros.node import make_executor
+    from ck_attitude_monitor.ros.node import close, make_executor
     env = _env(domain)
     params = ['-p', f'qos_overrides./imu/data_raw.subscription.reliability:={reliability}',
               '-p', 'diagnostics_period:=0.25', '-p', 'gyro_noise_density:=0.001']
@@ -289,8 +289,7 @@ def run_node(rate: float, count: int, reliability: str, domain: int,
     finally:
         node.send_signal(2)
         node.wait(timeout=20)
-        ex.shutdown(timeout_sec=1.0)
-        listener.destroy_node()
+        close(ex, listener)
         rclpy.try_shutdown(context=ctx)
 
 

@@ -79,7 +79,7 @@ def _listen_and_replay(args, env, node) -> int:
     from rclpy.node import Node
     from std_msgs.msg import Float64
     from diagnostic_msgs.msg import DiagnosticArray
-    from .ros.node import make_executor
+    from .ros.node import close, make_executor
     rclpy.init()
     listener = Node('ck_attitude_demo')
     state = {'bound': [], 'phi2': [], 'diag': None}
@@ -118,8 +118,7 @@ def _listen_and_replay(args, env, node) -> int:
         _summary(args.bag, state)
         return 0 if state['bound'] and player.returncode == 0 else 1
     finally:
-        executor.shutdown(timeout_sec=1.0)
-        listener.destroy_node()
+        close(executor, listener)
         rclpy.try_shutdown()
 
 

@@ -87,6 +87,5 @@ class MonitorHarness:
 
     def close(self) -> None:
         """Stop the executor and destroy both nodes."""
-        self.executor.shutdown(timeout_sec=1.0)
-        self.node.destroy_node()
-        self.io.destroy_node()
+        from ck_attitude_monitor.ros.node import close
+        close(self.executor, self.node, self.io)

@@ -303,6 +303,24 @@ def make_executor(context=None):
         sys.stderr = saved
 
 
+def close(executor, *nodes) -> None:
+    """
+    Detach and destroy ``nodes``, then shut ``executor`` down (either may be None).
+
+    In this order the EventsExecutor holds no callbacks of destroyed entities when it goes:
+    the other order aborted the process now and then ("Destroying callback manager with
+    callbacks remaining").
+    """
+    for node in nodes:
+        if node is None:
+            continue
+        if executor is not None and node in executor.get_nodes():
+            executor.remove_node(node)
+        node.destroy_node()
+    if executor is not None:
+        executor.shutdown(timeout_sec=1.0)
+
+
 def spin(node: Node, executor, context=None) -> None:
     """Run ``spin_once`` with a timeout while ok (a blocking EventsExecutor spin stalls)."""
     executor.add_node(node)
@@ -331,12 +349,7 @@ def main(args=None) -> int:
         # a second SIGINT/SIGTERM during clean-up must not turn into a traceback
         signal.signal(signal.SIGINT, signal.SIG_IGN)
         signal.signal(signal.SIGTERM, signal.SIG_IGN)
-        if executor is not None and node is not None:
-            executor.remove_node(node)       # detach before destroying: no callbacks left
-        if node is not None:
-            node.destroy_node()
-        if executor is not None:
-            executor.shutdown(timeout_sec=1.0)
+        close(executor, node)
         rclpy.try_shutdown()
     return code
 
