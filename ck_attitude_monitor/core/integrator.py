@@ -205,6 +205,8 @@ class AttitudeIntegrator:
         self._count = 0
         self._stamps: deque = deque(maxlen=4)
         self._rates: deque = deque(maxlen=4)
+        self._weights_key = None
+        self._weights: list = []
         self.attitude = self._q0
 
     @property
@@ -250,14 +252,22 @@ class AttitudeIntegrator:
             for start in range(n):
                 q = quat_mul_c(*q, *exp_rotvec_c(*_startup_rotvec(times, self._rates, start)))
             return _normalized(q)
-        s0, s1, s2, s3 = self._stamps
-        h0, h1, h2 = (s1 - s0) / NS_PER_S, (s2 - s1) / NS_PER_S, (s3 - s2) / NS_PER_S
-        *commits, provisional = magnus4_weights(h0, h1, h2, (0, 1, 2) if n == 3 else (1, 2))
+        *commits, provisional = self._window_weights(n == 3)
         for a, b in commits:
             theta = magnus4_theta(a, b, self._rates)
             self._committed = _normalized(quat_mul_c(*self._committed, *exp_rotvec_c(*theta)))
         theta = magnus4_theta(*provisional, self._rates)
         return _normalized(quat_mul_c(*self._committed, *exp_rotvec_c(*theta)))
+
+    def _window_weights(self, first: bool) -> list:
+        """Return :func:`magnus4_weights` of the current window, kept while the spacings repeat."""
+        s0, s1, s2, s3 = self._stamps
+        key = (s1 - s0, s2 - s1, s3 - s2, first)
+        if key != self._weights_key:
+            h0, h1, h2 = key[0] / NS_PER_S, key[1] / NS_PER_S, key[2] / NS_PER_S
+            self._weights = magnus4_weights(h0, h1, h2, (0, 1, 2) if first else (1, 2))
+            self._weights_key = key
+        return self._weights
 
     def update_many(self, stamps_ns: np.ndarray, rates: np.ndarray) -> np.ndarray:
         """
