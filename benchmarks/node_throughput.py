@@ -13,9 +13,11 @@ and at its default (1000), so that the effect of the input queue is measured, no
 Two probes run first, in the same run: how often a busy Python loop with no ROS at all is
 descheduled (the platform's stalls), and the process CPU of one publish of a serialized
 std_msgs/Float64 to a subscriber in another process (what each of the node's outputs costs).
-Per rate, QoS and subject: received rate, loss %, CPU us per message (process CPU time /
-messages) and latency p50/p99/p99.9 from the input stamp to the callback (bare) or to the
-arrival of ``~/phi2`` (node). Medians and ranges over the repetitions. Every process runs with
+Per rate, QoS and subject: received rate, loss %, CPU us per message (the subject process's
+CPU time, all its threads, from the publisher's first message to 0.3 s after its last, divided
+by the messages received: the same window for every subject, start-up and discovery excluded)
+and latency p50/p99/p99.9 from the input stamp to the callback (bare) or to the arrival of
+``~/phi2`` (node). Medians and ranges over the repetitions. Every process runs with
 ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST.
 """
 
@@ -23,10 +25,12 @@ import argparse
 import json
 import os
 from pathlib import Path
+import queue
 import statistics
 import struct
 import subprocess
 import sys
+import threading
 import time
 from typing import Optional
 
@@ -35,6 +39,9 @@ sys.path.insert(0, str(ROOT))
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 
 DURATION = 2.0
+#: seconds after the publisher's last message that still count (a full depth-1000 queue
+#: drains in ~0.2 s at the node's pace)
+DRAIN = 0.3
 STAMP = struct.Struct('<iI')
 #: name -> (runner, subscriber queue depth; None = the node's default input depth)
 SUBJECTS = {'bare subscriber (depth 10)': ('bare', 10),
@@ -77,6 +84,7 @@ def publisher(rate: float, count: int, reliability: str) -> None:
     msg = Imu()
     msg.header.frame_id = 'imu_link'
     msg.angular_velocity.z = 0.5
+    print('sending', flush=True)
     t0 = time.perf_counter()
     for i in range(count):
         if rate:                      # sleep to the message's slot (bursts within 1 ms)
@@ -87,25 +95,23 @@ def publisher(rate: float, count: int, reliability: str) -> None:
         msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(ns, 1_000_000_000)
         pub.publish(msg)
     sent = count / (time.perf_counter() - t0)
-    time.sleep(1.0)
     print(json.dumps({'sent_rate': sent}), flush=True)
+    time.sleep(1.0)
     node.destroy_node()
     rclpy.try_shutdown()
 
 
 def bare(reliability: str, depth: int) -> None:
-    """Count Imu messages on EventsExecutor; report count, CPU and latency."""
+    """Count Imu messages on EventsExecutor; report count and latency (the harness its CPU)."""
     import rclpy
     from ck_attitude_monitor.ros.node import make_executor
     from sensor_msgs.msg import Imu
     rclpy.init()
     node = rclpy.create_node('bench_bare')
-    lat, state = [], {'first': None, 'last': None, 'cpu0': None}
+    lat, state = [], {'last': None}
 
     def cb(msg):
         now = time.time_ns()
-        if state['first'] is None:
-            state['first'], state['cpu0'] = now, time.process_time()
         state['last'] = now
         lat.append(now - (msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec))
     node.create_subscription(Imu, 'imu/data_raw', cb, _qos(reliability, depth))
@@ -116,9 +122,7 @@ def bare(reliability: str, depth: int) -> None:
         ex.spin_once(timeout_sec=0.05)
         if state['last'] and time.time_ns() - state['last'] > 1.5e9:
             break
-    cpu = time.process_time() - state['cpu0']
-    print(json.dumps({'count': len(lat), 'cpu_s': cpu, 'latency_ns': _percentiles(lat)}),
-          flush=True)
+    print(json.dumps({'count': len(lat), 'latency_ns': _percentiles(lat)}), flush=True)
 
 
 def platform_stalls(seconds: float = 10.0) -> dict:
@@ -192,8 +196,46 @@ def _percentiles(values: list) -> dict:
 
 
 def _proc_cpu(pid: int) -> float:
-    fields = open(f'/proc/{pid}/stat').read().rsplit(')', 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
+    """CPU seconds of ``pid``: its live threads' on-CPU ns (schedstat), else its clock ticks."""
+    try:
+        return sum(int(open(f'{task}/schedstat').read().split()[0])
+                   for task in Path(f'/proc/{pid}/task').iterdir()) / 1e9
+    except (OSError, ValueError):
+        fields = open(f'/proc/{pid}/stat').read().rsplit(')', 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
+
+
+def _send_window(pub: subprocess.Popen, pid: int, wait) -> tuple:
+    """
+    Return ``(sent_rate, subject CPU s)`` over the publisher's sending plus :data:`DRAIN` s.
+
+    The same window for every subject: from the publisher's ``sending`` line (discovery and
+    matching are over) to :data:`DRAIN` after its last message, so that neither the start-up
+    nor the idle tail is charged to the messages. ``wait()`` runs the caller's event loop a
+    moment (the listener must keep spinning while the node publishes).
+    """
+    lines: queue.Queue = queue.Queue()
+    threading.Thread(target=lambda: [lines.put(x) for x in pub.stdout], daemon=True).start()
+
+    def next_line() -> str:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline:
+            wait()
+            try:
+                return lines.get_nowait().strip()
+            except queue.Empty:
+                continue
+        raise RuntimeError('the publisher went silent')
+    if next_line() != 'sending':
+        raise RuntimeError('unexpected publisher output')
+    cpu0 = _proc_cpu(pid)
+    sent = json.loads(next_line())['sent_rate']
+    end = time.monotonic() + DRAIN
+    while time.monotonic() < end:
+        wait()
+    cpu = _proc_cpu(pid) - cpu0
+    pub.wait(timeout=60)
+    return sent, cpu
 
 
 def _env(domain: int) -> dict:
@@ -209,9 +251,9 @@ def run_bare(rate: float, count: int, reliability: str, domain: int, depth: int)
     pub = subprocess.Popen([sys.executable, __file__, '_publisher', str(rate), str(count),
                             reliability], env=env, stdout=subprocess.PIPE, text=True,
                            preexec_fn=_pinned(HARNESS_CPU))
-    sent = json.loads(pub.communicate(timeout=120)[0].strip().split('\n')[-1])['sent_rate']
+    sent, cpu = _send_window(pub, sub.pid, lambda: time.sleep(0.01))
     res = json.loads(sub.communicate(timeout=60)[0].strip().split('\n')[-1])
-    return _row(count, sent, res['count'], res['cpu_s'], res['latency_ns'])
+    return _row(count, sent, res['count'], cpu, res['latency_ns'])
 
 
 def _row(count, sent, received, cpu_s, lat) -> dict:
@@ -274,17 +316,13 @@ def run_node(rate: float, count: int, reliability: str, domain: int,
             ex.spin_once(timeout_sec=0.05)
             if time.monotonic() > deadline:
                 raise RuntimeError('the node did not start')
-        cpu0 = _proc_cpu(node.pid)
         pub = subprocess.Popen([sys.executable, __file__, '_publisher', str(rate), str(count),
                                 reliability], env=env, stdout=subprocess.PIPE, text=True,
                                preexec_fn=_pinned(HARNESS_CPU))
-        while pub.poll() is None:
-            ex.spin_once(timeout_sec=0.01)
-        sent = json.loads(pub.stdout.read().strip().split('\n')[-1])['sent_rate']
-        settle = time.monotonic() + 1.0
+        sent, cpu = _send_window(pub, node.pid, lambda: ex.spin_once(timeout_sec=0.01))
+        settle = time.monotonic() + 0.5          # the last diagnostics: the accepted count
         while time.monotonic() < settle:
             ex.spin_once(timeout_sec=0.01)
-        cpu = _proc_cpu(node.pid) - cpu0
         return _row(count, sent, state['accepted'], cpu, _percentiles(state['lat']))
     finally:
         node.send_signal(2)
