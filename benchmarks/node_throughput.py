@@ -195,19 +195,29 @@ def _percentiles(values: list) -> dict:
     return {p: float(np.percentile(arr, float(p))) for p in ('50', '99', '99.9')}
 
 
-def _proc_cpu(pid: int) -> float:
-    """CPU seconds of ``pid``: its live threads' on-CPU ns (schedstat), else its clock ticks."""
-    try:
-        return sum(int(open(f'{task}/schedstat').read().split()[0])
-                   for task in Path(f'/proc/{pid}/task').iterdir()) / 1e9
-    except (OSError, ValueError):
-        fields = open(f'/proc/{pid}/stat').read().rsplit(')', 1)[1].split()
-        return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
+#: thread classes of the CPU breakdown, by the thread's name prefix (Fast DDS names its own)
+THREAD_CLASSES = (('dds.ev', 'dds.ev (timed events)'), ('dds.shm', 'dds.shm (SHM receive)'),
+                  ('dds.udp', 'dds.udp (UDP receive)'), ('dds.asyn', 'dds.asyn (async send)'))
+
+
+def _thread_cpu(pid: int) -> dict:
+    """CPU seconds of ``pid``'s live threads (schedstat, ns) by class: main thread, DDS, other."""
+    out: dict = {}
+    for task in Path(f'/proc/{pid}/task').iterdir():
+        try:
+            name = (task / 'comm').read_text().strip()
+            ns = int((task / 'schedstat').read_text().split()[0])
+        except (OSError, ValueError, IndexError):
+            continue                                   # the thread has just exited
+        label = 'main (Python)' if task.name == str(pid) else next(
+            (lab for prefix, lab in THREAD_CLASSES if name.startswith(prefix)), 'other')
+        out[label] = out.get(label, 0.0) + ns / 1e9
+    return out
 
 
 def _send_window(pub: subprocess.Popen, pid: int, wait) -> tuple:
     """
-    Return ``(sent_rate, subject CPU s)`` over the publisher's sending plus :data:`DRAIN` s.
+    Return ``(sent_rate, subject CPU s by thread class)`` over the sending plus :data:`DRAIN` s.
 
     The same window for every subject: from the publisher's ``sending`` line (discovery and
     matching are over) to :data:`DRAIN` after its last message, so that neither the start-up
@@ -228,14 +238,14 @@ def _send_window(pub: subprocess.Popen, pid: int, wait) -> tuple:
         raise RuntimeError('the publisher went silent')
     if next_line() != 'sending':
         raise RuntimeError('unexpected publisher output')
-    cpu0 = _proc_cpu(pid)
+    cpu0 = _thread_cpu(pid)
     sent = json.loads(next_line())['sent_rate']
     end = time.monotonic() + DRAIN
     while time.monotonic() < end:
         wait()
-    cpu = _proc_cpu(pid) - cpu0
+    cpu1 = _thread_cpu(pid)
     pub.wait(timeout=60)
-    return sent, cpu
+    return sent, {k: v - cpu0.get(k, 0.0) for k, v in cpu1.items()}
 
 
 def _env(domain: int) -> dict:
@@ -256,10 +266,12 @@ def run_bare(rate: float, count: int, reliability: str, domain: int, depth: int)
     return _row(count, sent, res['count'], cpu, res['latency_ns'])
 
 
-def _row(count, sent, received, cpu_s, lat) -> dict:
+def _row(count, sent, received, cpu_s: dict, lat) -> dict:
+    per_msg = 1e6 / max(received, 1)
     return {'sent_rate': sent, 'received_rate': received / count * sent if count else 0.0,
             'loss_pct': 100.0 * (count - received) / count,
-            'cpu_us_per_msg': 1e6 * cpu_s / max(received, 1),
+            'cpu_us_per_msg': sum(cpu_s.values()) * per_msg,
+            'cpu_threads_us_per_msg': {k: v * per_msg for k, v in sorted(cpu_s.items())},
             'latency_us': {k: v / 1e3 for k, v in lat.items()}}
 
 
@@ -339,7 +351,24 @@ def summarize(rows: list) -> dict:
     for p in ('50', '99', '99.9'):
         vals = [r['latency_us'].get(p, float('nan')) for r in rows]
         out[f'p{p}_us'] = (statistics.median(vals), min(vals), max(vals))
+    labels = sorted({k for r in rows for k in r['cpu_threads_us_per_msg']})
+    out['cpu_threads_us_per_msg'] = {
+        k: statistics.median(r['cpu_threads_us_per_msg'].get(k, 0.0) for r in rows)
+        for k in labels}
     return out
+
+
+def print_thread_table(results: list) -> None:
+    """Print the median CPU us/msg of each subject by thread class."""
+    labels = sorted({k for r in results for k in r['summary']['cpu_threads_us_per_msg']})
+    print('\nCPU us/msg by thread (medians):\n')
+    print('| target | QoS | rate (Hz) | ' + ' | '.join(labels) + ' |')
+    print('|---|---|---|' + '---|' * len(labels))
+    for r in results:
+        cells = r['summary']['cpu_threads_us_per_msg']
+        label = f'{r["rate"]:g}' if r['rate'] else 'max'
+        print(f'| {r["target"]} | {r["qos"]} | {label} | '
+              + ' | '.join(f'{cells.get(k, 0.0):.0f}' for k in labels) + ' |')
 
 
 def main(argv=None) -> int:
@@ -390,6 +419,7 @@ def main(argv=None) -> int:
                       f'{cell("received_rate", ".0f")} | {cell("loss_pct", ".1f")} | '
                       f'{cell("cpu_us_per_msg", ".0f")} | {cell("p50_us", ".0f")} | '
                       f'{cell("p99_us", ".0f")} | {cell("p99.9_us", ".0f")} |', flush=True)
+    print_thread_table(results)
     if args.json:
         Path(args.json).write_text(json.dumps({'probes': probes, 'rows': results}, indent=1))
     return 0
