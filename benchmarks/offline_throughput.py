@@ -5,8 +5,7 @@ Offline analysis against the MCAP limits, measured in one run (run on demand, no
 
 Bags of sensor_msgs/Imu (324-byte CDR, zstd chunks), single-topic and mixed with an interleaved
 ground-truth topic. Reports messages/s (median and range over the repetitions) of
-``analyze`` (and, in the same run, with its chunk read-ahead thread off) against
-(a) mcap_ros2 decode + one Python update per message (the naive path),
+``analyze`` against (a) mcap_ros2 decode + one Python update per message (the naive path),
 (b) the mcap library's ``iter_messages`` with no decode, (c) decompressing every chunk and
 nothing else (the I/O + decompression floor); the vectorised core alone; and with
 ``--memory`` the peak RSS of a whole ``analyze`` process on bags of 1e5, 1e6 and 1e7 messages.
@@ -27,7 +26,7 @@ import time
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from ck_attitude_monitor import bagio, cdr  # noqa: E402, I100
+from ck_attitude_monitor import cdr  # noqa: E402, I100
 from ck_attitude_monitor.bagio import BagWriter, qos_profile  # noqa: E402
 from ck_attitude_monitor.core.estimator import AttitudeEstimator, EstimatorConfig  # noqa: E402
 from ck_attitude_monitor.core.integrator import AttitudeIntegrator  # noqa: E402
@@ -73,15 +72,6 @@ def mcap_file(bag: Path) -> Path:
 
 def run_analyze(bag: Path) -> int:
     return analyze(bag, EstimatorConfig(gyro_noise_density=0.001), AnalysisOptions())['samples']
-
-
-def run_analyze_one_thread(bag: Path) -> int:
-    """``analyze`` with the chunk read-ahead thread off (reads and decompresses inline)."""
-    saved, bagio.READ_AHEAD = bagio.READ_AHEAD, 0
-    try:
-        return run_analyze(bag)
-    finally:
-        bagio.READ_AHEAD = saved
 
 
 def run_naive(bag: Path) -> int:
@@ -207,8 +197,6 @@ def main(argv=None) -> int:
         print(f'bags written in {time.perf_counter() - t0:.1f} s '
               f'({results["bag_mb"]} MB single-topic)', flush=True)
         rows = [('analyze (single topic)', run_analyze, single),
-                ('analyze (single topic), no read-ahead thread', run_analyze_one_thread,
-                 single),
                 ('analyze (mixed with truth)', run_analyze, mixed),
                 ('(a) mcap_ros2 decode + per-message update', run_naive, small),
                 ('(b) mcap iter_messages, no decode', run_iter, single),
@@ -231,9 +219,7 @@ def main(argv=None) -> int:
         results['ratios'] = {
             'analyze / naive': a / results['(a) mcap_ros2 decode + per-message update']['median'],
             'analyze / iter_messages': a / results['(b) mcap iter_messages, no decode']['median'],
-            'floor / analyze': results['(c) decompress every chunk (floor)']['median'] / a,
-            'read-ahead speed-up':
-                a / results['analyze (single topic), no read-ahead thread']['median']}
+            'floor / analyze': results['(c) decompress every chunk (floor)']['median'] / a}
         print(json.dumps(results['ratios']))
         wall, inner, rss = process_rss(single)
         results['process'] = {'wall_s': wall, 'analyze_s': inner, 'peak_rss_mb': rss}

@@ -12,9 +12,7 @@ bare ``.mcap`` file.
 from dataclasses import dataclass, field
 import json
 from pathlib import Path
-import queue
 import struct
-import threading
 from typing import Iterator, Optional
 
 from mcap.writer import CompressionType, IndexType, Writer
@@ -313,63 +311,6 @@ def resolve_mcap_files(path) -> list:
     return files
 
 
-#: chunks read and decompressed ahead of the one being analysed (memory: a few chunks);
-#: 0 reads in the consumer's thread
-READ_AHEAD = 2
-
-
-def read_ahead(items: Iterator, depth: int) -> Iterator:
-    """
-    Yield ``items``, produced by a background thread up to ``depth`` items ahead.
-
-    File reads and zstd/lz4 decompression release the GIL, so the producer runs on the other
-    core while the consumer works. The producer's exceptions are raised here, in order; closing
-    this generator (or leaving its loop) stops and joins the thread.
-    """
-    if depth <= 0:                     # no thread: read in the caller's (benchmarks)
-        yield from items
-        return
-    pipe: queue.Queue = queue.Queue(maxsize=depth)
-    stop = threading.Event()
-    done = object()
-
-    def put(item) -> bool:
-        while not stop.is_set():
-            try:
-                pipe.put(item, timeout=0.1)
-                return True
-            except queue.Full:
-                continue
-        return False
-
-    def produce() -> None:
-        try:
-            for item in items:
-                if not put((item, None)):
-                    return
-            put((done, None))
-        except BaseException as exc:   # handed to the consumer, raised there
-            put((done, exc))
-        finally:
-            close = getattr(items, 'close', None)
-            if close is not None:
-                close()
-
-    worker = threading.Thread(target=produce, name='bag-read-ahead', daemon=True)
-    worker.start()
-    try:
-        while True:
-            item, exc = pipe.get()
-            if item is done:
-                if exc is not None:
-                    raise exc
-                return
-            yield item
-    finally:
-        stop.set()
-        worker.join()
-
-
 class McapScanner:
     """
     Sequential record scanner of one MCAP file: channels, metadata, and message batches.
@@ -393,67 +334,45 @@ class McapScanner:
             raise BagError(f'{self.path}: not an MCAP file (bad magic {head[:8]!r})')
 
     def batches(self) -> Iterator[MessageBatch]:
-        """
-        Yield the messages chunk by chunk (loose messages in batches of their own).
-
-        The file is read and its chunks decompressed up to :data:`READ_AHEAD` chunks ahead in a
-        background thread (see :func:`read_ahead`); records are interpreted here, in order.
-        """
-        self.bytes_read = len(MAGIC)
-        for kind, payload, end in read_ahead(self._raw_records(), READ_AHEAD):
-            if kind == 'damage':
-                self.damage = payload
-                return
-            self.bytes_read = end
-            if kind == OP_CHUNK or kind == OP_MESSAGE:
-                batch = self._parse_records(payload)
-                if batch is not None and len(batch.log_times):
-                    self.messages_read += len(batch.log_times)
-                    yield batch
-            else:
-                self._other_record(kind, payload)
-
-    def _raw_records(self) -> Iterator[tuple]:
-        """
-        Walk the file's records up to the footer or the first damage (the read-ahead thread).
-
-        Yields ``(OP_CHUNK, decompressed records, end)``, ``(OP_MESSAGE, the record, end)``,
-        ``(opcode, body, end)`` for other records, and last ``('damage', text, None)`` if any;
-        ``end`` is the file offset after the record.
-        """
+        """Yield the messages chunk by chunk (loose messages in batches of their own)."""
         with open(self.path, 'rb') as f:
             f.seek(len(MAGIC))
+            self.bytes_read = len(MAGIC)
             while True:
                 head = f.read(9)
                 if len(head) == 0:
-                    yield 'damage', 'file ends without a footer (truncated)', None
+                    self.damage = 'file ends without a footer (truncated)'
                     return
                 if len(head) < 9:
-                    yield 'damage', f'truncated record header at byte {f.tell() - len(head)}', None
+                    self.damage = f'truncated record header at byte {f.tell() - len(head)}'
                     return
                 op, length = head[0], struct.unpack_from('<Q', head, 1)[0]
                 if length > self.bytes_total:
-                    yield 'damage', f'record length {length} beyond the file at byte {f.tell()}', \
-                        None
+                    self.damage = f'record length {length} beyond the file at byte {f.tell()}'
                     return
                 body = f.read(length)
-                end = f.tell()
                 if len(body) < length:
-                    yield 'damage', (f'truncated record (opcode {op:#x}) at byte '
-                                     f'{end - len(body) - 9}'), None
+                    self.damage = (f'truncated record (opcode {op:#x}) at byte '
+                                   f'{f.tell() - len(body) - 9}')
                     return
+                self.bytes_read = f.tell()
                 if op == OP_FOOTER:
                     return
                 if op == OP_CHUNK:
                     try:
-                        yield OP_CHUNK, _decompress_chunk(body), end
+                        records = _decompress_chunk(body)
                     except BagError as exc:
-                        yield 'damage', f'{exc} at byte {end - length - 9}', None
+                        self.damage = f'{exc} at byte {f.tell() - length - 9}'
                         return
+                    batch = self._parse_records(records)
                 elif op == OP_MESSAGE:
-                    yield OP_MESSAGE, head + body, end
+                    batch = self._parse_records(head + body)
                 else:
-                    yield op, body, end
+                    self._other_record(op, body)
+                    batch = None
+                if batch is not None and len(batch.log_times):
+                    self.messages_read += len(batch.log_times)
+                    yield batch
 
     def _other_record(self, op: int, body: bytes) -> None:
         if op == OP_SCHEMA:

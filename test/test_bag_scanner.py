@@ -1,7 +1,5 @@
 """The chunk scanner's array path (periodic record layouts) against the mcap library."""
 
-import threading
-
 from ck_attitude_monitor import bagio
 from ck_attitude_monitor.bagio import BagWriter, McapScanner
 from mcap.reader import make_reader
@@ -74,45 +72,3 @@ def test_irregular_or_foreign_records_fall_back():
     assert bagio._periodic_messages(irregular) is None
     foreign = bytes([bagio.OP_CHANNEL]) + bytes(8) + record(1, 0, bytes(10))
     assert bagio._periodic_messages(foreign) is None
-
-
-def test_read_ahead_keeps_order_and_raises_in_order():
-    def items():
-        yield from range(50)
-        raise ValueError('broken at 50')
-    seen = []
-    with pytest.raises(ValueError, match='broken at 50'):
-        for x in bagio.read_ahead(items(), 2):
-            seen.append(x)
-    assert seen == list(range(50))
-
-
-def test_read_ahead_stops_its_thread_when_left_early():
-    closed = threading.Event()
-
-    def endless():
-        try:
-            i = 0
-            while True:
-                yield i
-                i += 1
-        finally:
-            closed.set()
-    gen = bagio.read_ahead(endless(), 2)
-    assert [next(gen) for _ in range(5)] == [0, 1, 2, 3, 4]
-    gen.close()
-    assert closed.wait(5.0)
-    assert not any(t.name == 'bag-read-ahead' for t in threading.enumerate())
-
-
-def test_scan_reads_ahead_in_a_thread_and_reads_everything(tmp_path):
-    path = write_bag(tmp_path / 'bag', lambda i: 'ab'[i % 2], 3000, 4096)
-    scanner = McapScanner(path)
-    batches = scanner.batches()
-    first = next(batches)
-    assert any(t.name == 'bag-read-ahead' for t in threading.enumerate())
-    total = len(first.log_times) + sum(len(b.log_times) for b in batches)
-    assert total == scanner.messages_read == 3000
-    assert scanner.damage is None
-    assert 0 < scanner.bytes_read < scanner.bytes_total      # the footer is not counted
-    assert not any(t.name == 'bag-read-ahead' for t in threading.enumerate())

@@ -22,9 +22,8 @@ def test_offline_throughput_smoke(tmp_path):
     data = json.loads(result.read_text())
     assert data['analyze (single topic)']['messages'] == 3000
     assert data['(b) mcap iter_messages, no decode']['messages'] == 3000
-    assert data['analyze (single topic), no read-ahead thread']['messages'] == 3000
     assert set(data['ratios']) == {'analyze / naive', 'analyze / iter_messages',
-                                   'floor / analyze', 'read-ahead speed-up'}
+                                   'floor / analyze'}
 
 
 def test_endurance_smoke(tmp_path):
