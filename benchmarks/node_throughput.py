@@ -215,14 +215,15 @@ def _thread_cpu(pid: int) -> dict:
     return out
 
 
-def _send_window(pub: subprocess.Popen, pid: int, wait) -> tuple:
+def _send_window(pub: subprocess.Popen, pid: int, wait, on_sending=None) -> tuple:
     """
     Return ``(sent_rate, subject CPU s by thread class)`` over the sending plus :data:`DRAIN` s.
 
     The same window for every subject: from the publisher's ``sending`` line (discovery and
     matching are over) to :data:`DRAIN` after its last message, so that neither the start-up
     nor the idle tail is charged to the messages. ``wait()`` runs the caller's event loop a
-    moment (the listener must keep spinning while the node publishes).
+    moment (the listener must keep spinning while the node publishes); ``on_sending(pid)`` is
+    called when the sending starts (the profiler attaches there).
     """
     lines: queue.Queue = queue.Queue()
     threading.Thread(target=lambda: [lines.put(x) for x in pub.stdout], daemon=True).start()
@@ -239,6 +240,8 @@ def _send_window(pub: subprocess.Popen, pid: int, wait) -> tuple:
     if next_line() != 'sending':
         raise RuntimeError('unexpected publisher output')
     cpu0 = _thread_cpu(pid)
+    if on_sending is not None:
+        on_sending(pid)
     sent = json.loads(next_line())['sent_rate']
     end = time.monotonic() + DRAIN
     while time.monotonic() < end:
@@ -276,12 +279,13 @@ def _row(count, sent, received, cpu_s: dict, lat) -> dict:
 
 
 def run_node(rate: float, count: int, reliability: str, domain: int,
-             depth: Optional[int], outputs: bool = True) -> dict:
+             depth: Optional[int], outputs: bool = True, on_sending=None) -> dict:
     """
     Run the node (input queue ``depth``, None: its default), listen to every output.
 
     ``outputs=False``: only /diagnostics is subscribed (the node then skips its outputs), to
-    measure what the outputs cost; there is no latency then.
+    measure what the outputs cost; there is no latency then. ``on_sending``: see
+    :func:`_send_window`.
     """
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
@@ -331,7 +335,8 @@ def run_node(rate: float, count: int, reliability: str, domain: int,
         pub = subprocess.Popen([sys.executable, __file__, '_publisher', str(rate), str(count),
                                 reliability], env=env, stdout=subprocess.PIPE, text=True,
                                preexec_fn=_pinned(HARNESS_CPU))
-        sent, cpu = _send_window(pub, node.pid, lambda: ex.spin_once(timeout_sec=0.01))
+        sent, cpu = _send_window(pub, node.pid, lambda: ex.spin_once(timeout_sec=0.01),
+                                 on_sending)
         settle = time.monotonic() + 0.5          # the last diagnostics: the accepted count
         while time.monotonic() < settle:
             ex.spin_once(timeout_sec=0.01)

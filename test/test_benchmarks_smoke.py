@@ -54,3 +54,27 @@ def test_accuracy_smoke(tmp_path):
     text = (tmp_path / 'accuracy.md').read_text()
     assert 'White rate noise' in text and 'classical coning' in text
     assert (tmp_path / 'accuracy.png').stat().st_size > 0
+
+
+def test_profile_shares_classify_py_spy_stacks():
+    sys.path.insert(0, str(ROOT / 'benchmarks'))
+    try:
+        import profile_node
+    finally:
+        sys.path.remove(str(ROOT / 'benchmarks'))
+    spin = 'main (ck_attitude_monitor/ros/node.py:340);spin (ck_attitude_monitor/ros/node.py:328)'
+    cb = (f'{spin};0x1 (rclpy/_rclpy.so);'
+          'AttitudeMonitor._on_raw (ck_attitude_monitor/ros/node.py:151)')
+    lines = [f'{cb};AttitudeMonitor._publish (ck_attitude_monitor/ros/node.py:185);'
+             'Publisher.publish (rclpy/publisher.py:80);0x2 (librmw.so) 6',
+             f'{cb};AttitudeEstimator.prediction (ck_attitude_monitor/core/estimator.py:573) 2',
+             f'{cb};AttitudeEstimator.add_sample (ck_attitude_monitor/core/estimator.py:290) 1',
+             f'{spin};0x3 (rclpy/_rclpy.so) 1',
+             '0x4 (libfastrtps.so);0x5 (libc.so.6) 50']          # a DDS thread: not counted
+    result = profile_node.shares(lines)
+    assert result['samples'] == 10
+    pct = result['shares_pct']
+    assert pct['subscription callback'] == 90.0
+    assert pct['  publishing the outputs'] == 60.0
+    assert pct['  prediction'] == 20.0 and pct['  estimator update'] == 10.0
+    assert pct['executor outside the callback (C++: take, dispatch)'] == 10.0
