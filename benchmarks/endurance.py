@@ -5,12 +5,14 @@ Endurance of the node (on demand, not a test).
 
 Soak: ``--messages`` Imu messages (default one hour at 1 kHz) through the node's real callback
 (the function its subscription calls), as fast as it keeps up: resident memory growth after
-warm-up, unit-norm error of the attitude at the end, exact counters, finite outputs. Then a
+warm-up, unit-norm error of the attitude at the end, exact counters, finite outputs, the
+callback's duration percentiles and Python's garbage collections during the soak. Then a
 seeded fuzz of ``--fuzz`` random messages (finite and non-finite values, random stamp orders),
 after which the node must still answer ``~/reset`` over DDS and publish.
 """
 
 import argparse
+import gc
 import json
 import math
 import os
@@ -30,6 +32,28 @@ def rss_mb() -> float:
         if line.startswith('VmRSS:'):
             return int(line.split()[1]) / 1024
     return float('nan')
+
+
+class GcWatch:
+    """Count Python's cyclic garbage collections by generation and their longest pause."""
+
+    def __init__(self) -> None:
+        self.counts = {0: 0, 1: 0, 2: 0}
+        self.max_pause_ms = 0.0
+        self._start = 0.0
+        gc.callbacks.append(self._on_gc)
+
+    def _on_gc(self, phase: str, info: dict) -> None:
+        if phase == 'start':
+            self._start = time.perf_counter()
+            return
+        self.counts[info['generation']] += 1
+        self.max_pause_ms = max(self.max_pause_ms, 1e3 * (time.perf_counter() - self._start))
+
+    def stop(self) -> dict:
+        """Stop watching; return the counts and the longest pause."""
+        gc.callbacks.remove(self._on_gc)
+        return {'collections': dict(self.counts), 'max_pause_ms': self.max_pause_ms}
 
 
 def _white_closed_form(k: float, t: float) -> float:
@@ -67,14 +91,19 @@ def main(argv=None) -> int:
     msg.header.frame_id = 'imu_link'
     rng = np.random.default_rng(3)
     rates = rng.normal(0.0, 1.0, (1000, 3)).tolist()
+    durations = np.full(args.messages, -1.0)       # touched now: no RSS growth from it
+    collections = GcWatch()
     rss, t0 = {}, time.perf_counter()
     stamp0 = 1_700_000_000 * 1_000_000_000
+    clock = time.perf_counter
     for i in range(args.messages):
         msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp0 + i * 1_000_000,
                                                                 1_000_000_000)
         w = rates[i % 1000]
         msg.angular_velocity.x, msg.angular_velocity.y, msg.angular_velocity.z = w
+        start = clock()
         node._on_imu(msg)
+        durations[i] = clock() - start
         if i == args.warmup:
             rss['after_warmup_mb'] = rss_mb()
         if i and i % 500_000 == 0:
@@ -95,7 +124,12 @@ def main(argv=None) -> int:
             'internal_errors': node._internal_errors,
             'phi2_finite': math.isfinite(pred.phi2), 'bound_finite': math.isfinite(pred.bound_deg),
             'expected_phi2': _white_closed_form(1e-8, (args.messages - 1) * 1e-3),
-            'phi2': pred.phi2}
+            'phi2': pred.phi2,
+            'callback_us': {p: 1e6 * float(np.percentile(durations, float(p)))
+                            for p in ('50', '99', '99.9', '99.99')},
+            'callback_max_ms': 1e3 * float(durations.max()),
+            'callbacks_over_1ms': int((durations > 1e-3).sum()),
+            'gc': collections.stop()}
     print(json.dumps(soak), flush=True)
 
     accepted_before = health.accepted
