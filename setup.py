@@ -2,7 +2,7 @@
 
 from glob import glob
 
-from setuptools import find_packages, setup
+from setuptools import Extension, find_packages, setup
 
 PACKAGE = 'ck_attitude_monitor'
 
@@ -10,6 +10,11 @@ setup(
     name=PACKAGE,
     version='0.1.0',
     packages=find_packages(exclude=['test', 'test.*']),
+    # the integrator's compiled batch kernel; without a compiler the package still works
+    # (numpy path), see ck_attitude_monitor/core/integrator.py
+    ext_modules=[Extension('ck_attitude_monitor.core._kernel',
+                           ['ck_attitude_monitor/core/_kernel.c'], extra_compile_args=['-O2'],
+                           optional=True)],
     package_data={'ck_attitude_monitor.core': ['data/*.npz']},
     include_package_data=True,
     data_files=[
@@ -20,7 +25,7 @@ setup(
     # rclpy and the message packages come from the ROS distribution (or the ros-jazzy-* wheels
     # in requirements.txt); listing them here would shadow a real ROS install.
     install_requires=['setuptools', 'numpy', 'mcap'],
-    zip_safe=True,
+    zip_safe=False,
     maintainer='ck_attitude_monitor developers',
     maintainer_email='dev@ck-attitude.invalid',
     description='Live trust bound for gyro-integrated attitude (Krobka & Sviridov, 1982).',

@@ -7,7 +7,8 @@ Bags of sensor_msgs/Imu (324-byte CDR, zstd chunks), single-topic and mixed with
 ground-truth topic. Reports messages/s (median and range over the repetitions) of
 ``analyze`` against (a) mcap_ros2 decode + one Python update per message (the naive path),
 (b) the mcap library's ``iter_messages`` with no decode, (c) decompressing every chunk and
-nothing else (the I/O + decompression floor); the vectorised core alone; and with
+nothing else (the I/O + decompression floor); the core alone on arrays made before the clock
+starts (the integrator with its compiled kernel and, in the same run, its numpy path); and with
 ``--memory`` the peak RSS of a whole ``analyze`` process on bags of 1e5, 1e6 and 1e7 messages.
 """
 
@@ -28,6 +29,7 @@ sys.path.insert(0, str(ROOT))
 
 from ck_attitude_monitor import cdr  # noqa: E402, I100
 from ck_attitude_monitor.bagio import BagWriter, qos_profile  # noqa: E402
+from ck_attitude_monitor.core import integrator as integrator_module  # noqa: E402
 from ck_attitude_monitor.core.estimator import AttitudeEstimator, EstimatorConfig  # noqa: E402
 from ck_attitude_monitor.core.integrator import AttitudeIntegrator  # noqa: E402
 from ck_attitude_monitor.offline import AnalysisOptions, analyze  # noqa: E402
@@ -132,22 +134,31 @@ def _core_input(n: int, jitter: bool) -> tuple:
     return stamps, rng.normal(0, 0.5, (n, 3))
 
 
-def run_core(n: int, jitter: bool = False) -> int:
+def run_core(inputs: tuple) -> int:
     """Run the estimator batch path: rejections, integration, moments, bound, validity."""
-    stamps, rates = _core_input(n, jitter)
+    stamps, rates = inputs
     est = AttitudeEstimator(EstimatorConfig(gyro_noise_density=0.001))
-    for a in range(0, n, 65536):
+    for a in range(0, len(stamps), 65536):
         est.add_samples(stamps[a:a + 65536], rates[a:a + 65536])
-    return n
+    return len(stamps)
 
 
-def run_integrator(n: int, jitter: bool = False) -> int:
+def run_integrator(inputs: tuple) -> int:
     """Run the fourth-order point-rate integrator alone."""
-    stamps, rates = _core_input(n, jitter)
+    stamps, rates = inputs
     integrator = AttitudeIntegrator()
-    for a in range(0, n, 65536):
+    for a in range(0, len(stamps), 65536):
         integrator.update_many(stamps[a:a + 65536], rates[a:a + 65536])
-    return n
+    return len(stamps)
+
+
+def run_integrator_numpy(inputs: tuple) -> int:
+    """Run the integrator alone through its numpy path (the compiled kernel switched off)."""
+    saved, integrator_module._kernel = integrator_module._kernel, None
+    try:
+        return run_integrator(inputs)
+    finally:
+        integrator_module._kernel = saved
 
 
 def timed(fn, arg, repeat: int) -> dict:
@@ -209,12 +220,15 @@ def main(argv=None) -> int:
         cores = [('core (integrate + moments on arrays)', run_core, False),
                  ('core, jittered stamps', run_core, True),
                  ('integrator alone', run_integrator, False),
-                 ('integrator alone, jittered stamps', run_integrator, True)]
+                 ('integrator alone, jittered stamps', run_integrator, True),
+                 ('integrator alone, numpy path', run_integrator_numpy, False),
+                 ('integrator alone, numpy path, jittered', run_integrator_numpy, True)]
         for name, fn, jitter in cores:
-            results[name] = r = timed(lambda n, fn=fn, j=jitter: fn(n, j), args.messages,
-                                      args.repeat)
+            inputs = _core_input(args.messages, jitter)      # made before the clock starts
+            results[name] = r = timed(fn, inputs, args.repeat)
             print(f'{name:45s} {r["median"] / 1e6:8.3f} M samples/s '
                   f'[{r["min"] / 1e6:.3f} .. {r["max"] / 1e6:.3f}]', flush=True)
+        results['compiled kernel'] = integrator_module._kernel is not None
         a = results['analyze (single topic)']['median']
         results['ratios'] = {
             'analyze / naive': a / results['(a) mcap_ros2 decode + per-message update']['median'],

@@ -15,7 +15,7 @@ def colcon_build(workspace: Path) -> Path:
     src = workspace / 'src'
     src.mkdir(parents=True)
     shutil.copytree(ROOT, src / PACKAGE, ignore=shutil.ignore_patterns(
-        '.venv', '.git', 'build', 'install', 'log', '__pycache__', '*.egg-info', 'bags'))
+        '.venv', '.git', 'build', 'install', 'log', '__pycache__', '*.egg-info', 'bags', '*.so'))
     colcon = Path(sys.executable).with_name('colcon')
     subprocess.run([str(colcon), 'build', '--base-paths', 'src'], cwd=workspace, check=True,
                    capture_output=True, text=True, timeout=300)

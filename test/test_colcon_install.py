@@ -8,6 +8,7 @@ stops it with SIGINT and SIGTERM (exit 0, no traceback).
 import os
 import signal
 import subprocess
+import sys
 import time
 
 from installed import colcon_build, PACKAGE, ros2_run_path, sourced_environment
@@ -27,6 +28,16 @@ def test_install_layout(install):
     assert (prefix / 'share' / 'ament_index' / 'resource_index' / 'packages' / PACKAGE).is_file()
     assert (prefix / 'share' / PACKAGE / 'package.xml').is_file()
     assert (prefix / 'share' / PACKAGE / 'config' / 'attitude_monitor.yaml').is_file()
+
+
+def test_installed_package_has_its_compiled_kernel(install):
+    """The colcon build compiles core/_kernel.c; the installed integrator imports it."""
+    env = sourced_environment(install)
+    code = ('from ck_attitude_monitor.core import integrator as i; '
+            'print(i._kernel.__file__ if i._kernel else None)')
+    out = subprocess.run([sys.executable, '-c', code], env=env, capture_output=True, text=True,
+                         check=True, cwd=str(install)).stdout.strip()
+    assert out.startswith(str(install / PACKAGE)) and out.endswith('.so'), out
 
 
 @pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])

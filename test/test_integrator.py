@@ -3,6 +3,7 @@
 import math
 
 from ck_attitude_monitor import baselines
+from ck_attitude_monitor.core import integrator as integrator_module
 from ck_attitude_monitor.core.errors import InputError
 from ck_attitude_monitor.core.integrator import (AttitudeIntegrator, integrate, quat_cumprod,
                                                  RateSemantics)
@@ -13,6 +14,41 @@ import numpy as np
 import pytest
 
 CONING = ConingMotion(math.radians(10.0), 2 * math.pi * 2.0)
+
+
+@pytest.fixture(params=['compiled', 'numpy'])
+def batch_path(request, monkeypatch):
+    """Run a batch test through the compiled kernel and through the numpy fallback."""
+    if request.param == 'numpy':
+        monkeypatch.setattr(integrator_module, '_kernel', None)
+    return request.param
+
+
+def test_the_compiled_kernel_is_built():
+    """The package build compiles _kernel.c; without it the batch tests would test numpy twice."""
+    assert integrator_module._kernel is not None
+
+
+def test_kernel_rejects_mismatched_arrays():
+    kernel = integrator_module._kernel
+    with pytest.raises(ValueError, match='sizes do not match'):
+        kernel.point_batch(np.zeros(5, np.int64), np.zeros((4, 3)), np.zeros(4), np.zeros((2, 4)))
+    with pytest.raises(TypeError):
+        kernel.point_batch(np.zeros(5, np.int64), np.zeros((5, 3)), b'immutable', np.zeros((2, 4)))
+
+
+def test_compiled_and_numpy_batch_paths_agree(rng, monkeypatch):
+    n = 50_000
+    steps = 1_000_000 + rng.integers(-300_000, 300_000, n - 1)
+    steps[:20_000] = 1_000_000                                  # uniform head, jittered tail
+    stamps = 10**9 + np.concatenate([[0], np.cumsum(steps)])
+    rates = rng.normal(0.0, 2.0, (n, 3))
+    for semantics in RateSemantics:
+        compiled = integrate(stamps, rates, semantics)
+        with monkeypatch.context() as m:
+            m.setattr(integrator_module, '_kernel', None)
+            numpy_path = integrate(stamps, rates, semantics)
+        np.testing.assert_allclose(compiled, numpy_path, atol=1e-13, rtol=0)
 
 
 def coning_error(rate_hz, method=integrate, jitter=0.0, seed=0):
@@ -51,7 +87,7 @@ def test_non_uniform_stamps_keep_the_order():
 
 
 @pytest.mark.parametrize('semantics', list(RateSemantics))
-def test_batch_equals_streaming_and_chunking(rng, semantics):
+def test_batch_equals_streaming_and_chunking(rng, semantics, batch_path):
     stamps = Stamps(250.0, 8.0, jitter=0.3, seed=2).values
     rates = rng.normal(0.0, 1.5, (len(stamps), 3))
     batch = integrate(stamps, rates, semantics)
@@ -64,7 +100,7 @@ def test_batch_equals_streaming_and_chunking(rng, semantics):
     np.testing.assert_allclose(np.vstack(mixed), batch, atol=1e-14, rtol=0)
 
 
-def test_batch_uniform_fast_path_equals_streaming(rng):
+def test_batch_uniform_fast_path_equals_streaming(rng, batch_path):
     """Blocks with exactly uniform spacing use scalar weights; mixed with jittered blocks."""
     n = 20_000
     steps = np.full(n - 1, 1_000_000, dtype=np.int64)
@@ -99,7 +135,7 @@ def test_complex_pair_scan_equals_sequential_products(rng):
         np.testing.assert_allclose(quat_cumprod(q0, dq[:n]), np.array(expect[:n]), atol=1e-13)
 
 
-def test_interval_semantics_is_the_product_of_measured_increments():
+def test_interval_semantics_is_the_product_of_measured_increments(batch_path):
     """Delta-angle samples: the attitude is exactly prod exp(w_k (t_k - t_{k-1}))."""
     stamps = np.array([0, 10, 25, 31], dtype=np.int64) * 1_000_000 + 5
     rates = np.array([[9.0, 9.0, 9.0], [1.0, 0.0, 0.0], [0.0, 2.0, 0.0], [0.0, 0.0, 3.0]])
@@ -121,7 +157,7 @@ def test_stamps_must_increase():
     assert it.count == 1
 
 
-def test_unit_norm_error_over_ten_million_steps(rng):
+def test_unit_norm_error_over_ten_million_steps(rng, batch_path):
     """Renormalisation: |q| - 1 stays below 1e-12 after 1e7 batch steps (in chunks)."""
     it = AttitudeIntegrator()
     chunk = 1_000_000

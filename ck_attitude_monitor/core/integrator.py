@@ -36,6 +36,11 @@ from .conventions import NS_PER_S
 from .errors import InputError
 from .su2 import exp_rotvec_c, exp_rotvec_into, pair_mul, pair_mul_into, quat_mul_c
 
+try:       # the compiled batch kernel (_kernel.c, built by setup.py): the same steps in C
+    from . import _kernel
+except ImportError:                    # a source tree without the build: the numpy path
+    _kernel = None
+
 _GAUSS_OFFSET = math.sqrt(3.0) / 6.0
 _MAGNUS_COMMUTATOR = math.sqrt(3.0) / 12.0
 _SCAN_BLOCK = 16
@@ -284,6 +289,11 @@ class AttitudeIntegrator:
         head = min(len(stamps_ns), max(0, 4 - self._count))
         for i in range(head):
             out[i] = self.update(stamps_ns[i], *rates[i])
+        if head == len(stamps_ns):
+            return out
+        if _kernel is not None:
+            self._kernel_batch(stamps_ns[head:], rates[head:], out[head:])
+            return out
         step = self._interval_batch if self.semantics is RateSemantics.INTERVAL \
             else self._point_batch
         for a in range(head, len(stamps_ns), _BATCH_BLOCK):   # blocks that stay in cache
@@ -291,12 +301,35 @@ class AttitudeIntegrator:
             out[a:b] = step(stamps_ns[a:b], rates[a:b])
         return out
 
+    def _kernel_batch(self, stamps_ns: np.ndarray, rates: np.ndarray, out: np.ndarray) -> None:
+        """
+        Run the compiled kernel: the streaming steps sample by sample, renormalised each step.
+
+        Writes into ``out`` (C-contiguous). The first samples, whose windows reach back into
+        the previous batch, go through a short joined array; the rest straight from the inputs.
+        """
+        lead = 1 if self.semantics is RateSemantics.INTERVAL else 3
+        run = _kernel.interval_batch if lead == 1 else _kernel.point_batch
+        stamps_ns = np.ascontiguousarray(stamps_ns)
+        rates = np.ascontiguousarray(rates)
+        committed = np.array(self._committed, dtype=float)
+        head = min(lead, len(stamps_ns))
+        run(np.concatenate([np.array(self._stamps, dtype=np.int64)[-lead:], stamps_ns[:head]]),
+            np.vstack([np.array(self._rates, dtype=float)[-lead:], rates[:head]]), committed,
+            out[:head])
+        if len(stamps_ns) > head:
+            run(stamps_ns, rates, committed, out[head:])
+        self._committed = tuple(committed.tolist())
+        self._finish_batch(stamps_ns, rates, tuple(out[-1].tolist()))
+
     def _check_increasing(self, stamps_ns: np.ndarray) -> None:
         prev = self._stamps[-1] if self._stamps else None
+        rising = bool(np.all(stamps_ns[1:] > stamps_ns[:-1]))
+        if rising and (prev is None or len(stamps_ns) == 0 or stamps_ns[0] > prev):
+            return
         steps = np.diff(stamps_ns) if prev is None else np.diff(stamps_ns, prepend=prev)
         bad = np.flatnonzero(steps <= 0)
-        if bad.size:
-            raise InputError(f'stamps must increase strictly: sample {int(bad[0])} of the batch')
+        raise InputError(f'stamps must increase strictly: sample {int(bad[0])} of the batch')
 
     def _interval_batch(self, stamps_ns: np.ndarray, rates: np.ndarray) -> np.ndarray:
         h = np.diff(stamps_ns, prepend=self._stamps[-1]) / NS_PER_S
