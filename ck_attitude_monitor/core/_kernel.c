@@ -4,7 +4,7 @@
  * The same steps as the streaming integrator, sample by sample: the fourth-order Magnus step
  * with two Gauss-Legendre nodes on the cubic through four neighbouring samples (POINT rates,
  * model 2.1), or the exact product of interval increments (INTERVAL rates, model 2.2); the
- * attitude is renormalised every step. The formulas are those of integrator.magnus4_weights,
+ * attitude is renormalised every step (to first order: its norm is 1 to rounding there). The formulas are those of integrator.magnus4_weights,
  * integrator.magnus4_theta and su2.exp_rotvec_c, in the same order of operations; the tests
  * check this kernel against the streaming path and the numpy batch path.
  *
@@ -33,9 +33,12 @@ static void quat_mul(const double *a, const double *b, double *out)
     out[3] = z;
 }
 
-static void normalize(double *q)
+/* Renormalise a quaternion whose norm is 1 to rounding (a product of unit quaternions):
+ * 1/sqrt(n) = 1.5 - n/2 + O((n-1)^2), exact to double precision there. */
+static void renormalize(double *q)
 {
-    double s = 1.0 / sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]);
+    double n = q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3];
+    double s = 1.5 - 0.5 * n;
     q[0] *= s;
     q[1] *= s;
     q[2] *= s;
@@ -46,12 +49,12 @@ static void normalize(double *q)
 static void exp_rotvec(double tx, double ty, double tz, double *q)
 {
     double a2 = tx * tx + ty * ty + tz * tz;
-    double a = sqrt(a2);
     double k, c;
-    if (a < SMALL_ANGLE) {
+    if (a2 < SMALL_ANGLE * SMALL_ANGLE) {         /* |t| < SMALL_ANGLE, no square root */
         k = 0.5 + a2 * (a2 * (1.0 / 3840.0) - 1.0 / 48.0);
         c = 1.0 + a2 * (a2 * (1.0 / 384.0) - 0.125);
     } else {
+        double a = sqrt(a2);
         k = sin(0.5 * a) / a;
         c = cos(0.5 * a);
     }
@@ -153,11 +156,11 @@ static void point_loop(const int64_t *t, const double *r, double *q, double *out
         magnus4_theta(wa[0], wb[0], w, theta);                 /* committed: interval 1 */
         exp_rotvec(theta[0], theta[1], theta[2], dq);
         quat_mul(q, dq, q);
-        normalize(q);
+        renormalize(q);
         magnus4_theta(wa[1], wb[1], w, theta);                 /* provisional: interval 2 */
         exp_rotvec(theta[0], theta[1], theta[2], dq);
         quat_mul(q, dq, out + 4 * k);
-        normalize(out + 4 * k);
+        renormalize(out + 4 * k);
     }
 }
 
@@ -212,7 +215,7 @@ static PyObject *interval_batch(PyObject *self, PyObject *args)
         const double *w = r + 3 * (k + 1);
         exp_rotvec(w[0] * h, w[1] * h, w[2] * h, dq);
         quat_mul(q, dq, q);
-        normalize(q);
+        renormalize(q);
         o[4 * k] = q[0];
         o[4 * k + 1] = q[1];
         o[4 * k + 2] = q[2];
