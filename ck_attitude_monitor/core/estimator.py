@@ -397,10 +397,10 @@ class AttitudeEstimator:
             return None
         pred = self.prediction()
         cov = np.array([pred.covariance])
+        bound = np.array([pred.bound_rad])
         return BatchResult(np.array([i]), np.array([stamps[i]]), np.array([self.attitude]),
                            np.array([pred.m2]), np.array([pred.m4]), np.array([pred.phi2]),
-                           np.array([pred.bound_rad]), np.array([pred.series_valid]),
-                           [lambda: cov])
+                           np.array([pred.series_valid]), [lambda: bound], [lambda: cov])
 
     def _span_end(self, stamps: np.ndarray, static: np.ndarray) -> tuple:
         """
@@ -457,8 +457,9 @@ class AttitudeEstimator:
         self._accepted_since_reset += len(st)
         self.health.accepted += len(st)
         self.health.last_stamp_ns = self._last_ns
-        *pred, covariance = self._predict_arrays(st, n_before, cum_i2, cum_rot, cum_tensor)
-        return BatchResult(a + idx, st, att, *pred, [covariance])
+        m2, m4, phi2, bound, valid, covariance = self._predict_arrays(st, n_before, cum_i2,
+                                                                      cum_rot, cum_tensor)
+        return BatchResult(a + idx, st, att, m2, m4, phi2, valid, [bound], [covariance])
 
     @staticmethod
     def _accumulate_many(seg: _Segment, q_before: np.ndarray, w: np.ndarray,
@@ -507,11 +508,16 @@ class AttitudeEstimator:
         kt = None
         if self._kt_exact is not None and model.exact_kt():
             kt = self._kt_exact + model.k * t_seg
-        bound = psi_quantile_array(cfg.bound_probability, phi2, kt)
         valid = np.broadcast_to(model.validity(motion, seg)[0], st.shape).copy()
+        probability = cfg.bound_probability
         if self._gap_note:
             valid[:] = False
-            bound = np.full(st.shape, math.pi)
+
+            def bound() -> np.ndarray:
+                return np.full(st.shape, math.pi)
+        else:
+            def bound() -> np.ndarray:
+                return psi_quantile_array(probability, phi2, kt)
         offset = self._offset_cov.copy()
         if model.uses_motion:
             shape = model.covariance_shape(motion)
@@ -605,8 +611,9 @@ class BatchResult:
     """
     Per accepted sample outputs of :meth:`AttitudeEstimator.add_samples`.
 
-    The ``(N, 9)`` covariances are built only when :attr:`covariance` is read (the offline
-    analyzer needs them only for an output bag): ``cov_parts`` holds one builder per span.
+    The bounds and the ``(N, 9)`` covariances are built only when :attr:`bound_rad` or
+    :attr:`covariance` is read (the offline analyzer needs them only for its outputs):
+    ``bound_parts`` and ``cov_parts`` hold one builder per span.
     """
 
     index: np.ndarray
@@ -615,9 +622,18 @@ class BatchResult:
     m2: np.ndarray
     m4: np.ndarray
     phi2: np.ndarray
-    bound_rad: np.ndarray
     series_valid: np.ndarray
+    bound_parts: list = field(default_factory=list)
     cov_parts: list = field(default_factory=list)
+
+    @property
+    def bound_rad(self) -> np.ndarray:
+        """Return the p-quantile bounds of the error angle, rad, ``(N,)`` (built on first read)."""
+        if not hasattr(self, '_bound'):
+            parts = [build() for build in self.bound_parts]
+            self._bound = (np.empty(0) if not parts else parts[0] if len(parts) == 1
+                           else np.concatenate(parts))
+        return self._bound
 
     @property
     def covariance(self) -> np.ndarray:
@@ -634,7 +650,8 @@ class BatchResult:
             return parts[0]
         if not parts:
             return cls(np.empty(0, np.int64), np.empty(0, np.int64), np.empty((0, 4)),
-                       *(np.empty(0) for _ in range(4)), np.empty(0, bool))
-        arrays = [f for f in cls.__dataclass_fields__ if f != 'cov_parts']
+                       *(np.empty(0) for _ in range(3)), np.empty(0, bool))
+        arrays = [f for f in cls.__dataclass_fields__ if not f.endswith('_parts')]
         return cls(*(np.concatenate([getattr(p, f) for p in parts]) for f in arrays),
+                   [build for p in parts for build in p.bound_parts],
                    [build for p in parts for build in p.cov_parts])
