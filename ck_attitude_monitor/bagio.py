@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 import json
 from pathlib import Path
 import struct
+import threading
 from typing import Iterator, Optional
 
 from mcap.writer import CompressionType, IndexType, Writer
@@ -494,23 +495,34 @@ def _string_map(buf: bytes, pos: int) -> tuple:
     return out, pos
 
 
+_ZSTD = threading.local()
+
+
+def _zstd_decompressor():
+    """Return this thread's zstd decompressor (one context reused for every chunk)."""
+    dctx = getattr(_ZSTD, 'dctx', None)
+    if dctx is None:
+        import zstandard
+        dctx = _ZSTD.dctx = zstandard.ZstdDecompressor()
+    return dctx
+
+
 def _decompress_chunk(body: bytes) -> bytes:
     """Return the records of a Chunk record body."""
     try:
         _, _, size, _ = struct.unpack_from('<QQQI', body, 0)
         compression, pos = _string(body, 28)
         length, = struct.unpack_from('<Q', body, pos)
-        data = body[pos + 8:pos + 8 + length]
+        data = memoryview(body)[pos + 8:pos + 8 + length]     # no copy of the payload
     except struct.error:
         raise BagError('damaged chunk record') from None
     if len(data) < length:
         raise BagError('truncated chunk')
     try:
         if compression == '':
-            return data
+            return bytes(data)
         if compression == 'zstd':
-            import zstandard
-            return zstandard.ZstdDecompressor().decompress(data, max_output_size=size)
+            return _zstd_decompressor().decompress(data, max_output_size=size)
         if compression == 'lz4':
             import lz4.frame
             return lz4.frame.decompress(data)

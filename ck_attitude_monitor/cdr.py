@@ -80,8 +80,9 @@ def decode_stamped(data: np.ndarray, doubles: int, columns: slice = None) -> tup
         raise BagError(f'message of {size} bytes does not match a header with a '
                        f'{length}-byte frame_id and {doubles} float64 fields')
     frame_id = bytes(data[0, 16:16 + length - 1]).decode('utf-8', 'replace')
-    sec = data[:, 4:8].copy().view('<i4').reshape(n).astype(np.int64)
-    nsec = data[:, 8:12].copy().view('<u4').reshape(n).astype(np.int64)
+    stamp = data[:, 4:12].copy().view('<i4').reshape(n, 2)      # sec (int32), nanosec (uint32)
+    sec = stamp[:, 0].astype(np.int64)
+    nsec = stamp[:, 1].view('<u4').astype(np.int64)
     first, stop, _ = (columns or slice(0, doubles)).indices(doubles)
     values = data[:, body + 8 * first:body + 8 * stop].copy().view('<f8').reshape(n, stop - first)
     return sec * 1_000_000_000 + nsec, frame_id, values
