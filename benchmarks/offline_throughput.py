@@ -4,7 +4,8 @@ Offline analysis against the MCAP limits, measured in one run (run on demand, no
     python benchmarks/offline_throughput.py [--messages 1000000] [--repeat 3] [--memory]
 
 Bags of sensor_msgs/Imu (324-byte CDR, zstd chunks), single-topic and mixed with an interleaved
-ground-truth topic. Reports messages/s (median and range over the repetitions) of
+ground-truth topic. Reports messages/s (median and range over the repetitions, the paths
+interleaved in every round) of
 ``analyze`` against (a) mcap_ros2 decode + one Python update per message (the naive path),
 (b) the mcap library's ``iter_messages`` with no decode, (c) decompressing every chunk and
 nothing else (the I/O + decompression floor); the core alone on arrays made before the clock
@@ -162,13 +163,26 @@ def run_integrator_numpy(inputs: tuple) -> int:
 
 
 def timed(fn, arg, repeat: int) -> dict:
-    rates, count = [], None
+    """Return the median, min and max rate of ``repeat`` runs of ``fn(arg)``."""
+    return timed_interleaved([(fn, arg)], repeat)[0]
+
+
+def timed_interleaved(jobs: list, repeat: int) -> list:
+    """
+    Time ``fn(arg)`` of every job once per round, ``repeat`` rounds: return their statistics.
+
+    Interleaved, so that a slow spell of the shared machine hits every path of a round, not
+    all repetitions of one path: the ratios between paths are what the benchmark reports.
+    """
+    rates = [[] for _ in jobs]
+    counts = [None] * len(jobs)
     for _ in range(repeat):
-        t0 = time.perf_counter()
-        count = fn(arg)
-        rates.append(count / (time.perf_counter() - t0))
-    return {'median': statistics.median(rates), 'min': min(rates), 'max': max(rates),
-            'messages': count}
+        for i, (fn, arg) in enumerate(jobs):
+            t0 = time.perf_counter()
+            counts[i] = fn(arg)
+            rates[i].append(counts[i] / (time.perf_counter() - t0))
+    return [{'median': statistics.median(r), 'min': min(r), 'max': max(r), 'messages': c,
+             'runs': r} for r, c in zip(rates, counts)]
 
 
 def process_rss(bag: Path) -> tuple:
@@ -212,9 +226,9 @@ def main(argv=None) -> int:
                 ('(a) mcap_ros2 decode + per-message update', run_naive, small),
                 ('(b) mcap iter_messages, no decode', run_iter, single),
                 ('(c) decompress every chunk (floor)', run_floor, single)]
-        for name, fn, bag in rows:
-            results[name] = timed(fn, bag, args.repeat)
-            r = results[name]
+        stats = timed_interleaved([(fn, bag) for _, fn, bag in rows], args.repeat)
+        for (name, _, _), r in zip(rows, stats):
+            results[name] = r
             print(f'{name:45s} {r["median"] / 1e6:8.3f} M msg/s '
                   f'[{r["min"] / 1e6:.3f} .. {r["max"] / 1e6:.3f}]', flush=True)
         cores = [('core (integrate + moments on arrays)', run_core, False),
@@ -230,11 +244,16 @@ def main(argv=None) -> int:
                   f'[{r["min"] / 1e6:.3f} .. {r["max"] / 1e6:.3f}]', flush=True)
         results['compiled kernel'] = integrator_module._kernel is not None
         a = results['analyze (single topic)']['median']
+        floor_runs = results['(c) decompress every chunk (floor)']['runs']
+        results['floor / analyze, per round'] = [
+            f / x for f, x in zip(floor_runs, results['analyze (single topic)']['runs'])]
         results['ratios'] = {
             'analyze / naive': a / results['(a) mcap_ros2 decode + per-message update']['median'],
             'analyze / iter_messages': a / results['(b) mcap iter_messages, no decode']['median'],
             'floor / analyze': results['(c) decompress every chunk (floor)']['median'] / a}
         print(json.dumps(results['ratios']))
+        print('floor / analyze in each round: '
+              + ', '.join(f'{x:.2f}' for x in results['floor / analyze, per round']))
         wall, inner, rss = process_rss(single)
         results['process'] = {'wall_s': wall, 'analyze_s': inner, 'peak_rss_mb': rss}
         print(f'whole process on {args.messages} messages: {wall:.2f} s wall '
