@@ -109,6 +109,7 @@ class _Outputs:
         self.diag_period_ns = int(float(values.get('diagnostics_period', 1.0)) * NS_PER_S)
         self.next_diag = None
         self.published = 0
+        self.active = bool(opts.out or opts.csv or opts.plot)     # else write() is skipped
         if opts.out:
             self.bag = BagWriter(opts.out)
             self.bag.add_topic(OUT_TOPICS['imu'], IMU_TYPE, [qos_profile('reliable', 10)])
@@ -240,19 +241,20 @@ def analyze(path, config: EstimatorConfig, opts: AnalysisOptions) -> dict:
     def flush() -> None:
         if not pending:
             return
-        stamps = np.concatenate([p[0] for p in pending])
-        values = np.vstack([p[1] for p in pending])
-        log_times = np.concatenate([p[2] for p in pending])
-        frame = pending[-1][3]
+        stamps, rates, has_gyro, log_times = (
+            np.concatenate([p[k] for p in pending]) for k in range(4))
+        values = np.vstack([p[4] for p in pending]) if opts.out else None
+        frame = pending[-1][5]
         pending.clear()
         resets = est.health.resets
-        rate_block = values[:, gyro_columns]         # wx, wy, wz, covariance[0]
-        result = est.add_samples(stamps, rate_block[:, :3], rate_block[:, 3] != -1.0)
+        result = est.add_samples(stamps, rates, has_gyro)
         if len(result.index):
             if state['first_log'] is None or est.health.resets != resets:
                 state['first_log'] = _first_log_after_last_reset(est, result, log_times,
                                                                  state['first_log'])
-            outputs.write(result, log_times[result.index], values[result.index], frame, est)
+            if outputs.active:
+                outputs.write(result, log_times[result.index],
+                              None if values is None else values[result.index], frame, est)
 
     progress = _Progress(opts.progress)
     try:
@@ -268,9 +270,12 @@ def analyze(path, config: EstimatorConfig, opts: AnalysisOptions) -> dict:
             if not mask.any():
                 continue
             stamps, frame_id, values = _decode_imu(batch, mask, columns)
-            if pending and pending[-1][3] != frame_id:
+            if pending and pending[-1][5] != frame_id:
                 flush()
-            pending.append((stamps, values, batch.log_times[mask], frame_id))
+            rate_block = values[:, gyro_columns]         # wx, wy, wz, covariance[0]
+            pending.append((stamps, np.ascontiguousarray(rate_block[:, :3]),
+                            rate_block[:, 3] != -1.0, batch.log_times[mask],
+                            values if opts.out else None, frame_id))
             state['samples'] += len(stamps)
             if sum(len(p[0]) for p in pending) >= _BATCH:
                 flush()
