@@ -5,6 +5,8 @@ from pathlib import Path
 import subprocess
 import sys
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -26,10 +28,11 @@ def test_offline_throughput_smoke(tmp_path):
                                    'floor / analyze'}
 
 
-def test_endurance_smoke(tmp_path):
+@pytest.mark.parametrize('transport', ['dds', 'callback'])
+def test_endurance_smoke(tmp_path, transport):
     result = tmp_path / 'e.json'
     run('endurance.py', '--messages', '3000', '--fuzz', '2000', '--warmup', '1000',
-        '--json', str(result))
+        '--transport', transport, '--json', str(result))
     data = json.loads(result.read_text())
     assert data['soak']['accepted'] == 3000 and data['soak']['unit_norm_error'] < 1e-12
     assert data['fuzz']['processed'] == 2000 and data['fuzz']['reset_service_ok']
