@@ -3,13 +3,13 @@ Endurance of the node (on demand, not a test).
 
     python benchmarks/endurance.py [--messages 3600000] [--fuzz 100000] [--transport dds]
 
-Soak: ``--messages`` Imu messages (default one hour at 1 kHz of stamps) as fast as the node
-keeps up. ``--transport dds`` (default): the node runs as its own process, exactly as
-``ros2 run`` starts it, and a publisher process sends the messages over DDS (reliable
-keep-all both ways: a full history blocks the publisher, so that none is lost); this process
-listens to every output and to /diagnostics. ``--transport callback``:
-the node in this process, its subscription callback called directly (outputs still published
-over DDS), with the callback's duration percentiles and Python's garbage collections.
+Soak: ``--messages`` Imu messages (default one hour at 1 kHz of stamps). ``--transport dds``
+(default): the node runs as its own process, exactly as ``ros2 run`` starts it, and a
+publisher process sends the messages over DDS (reliable, paced at ``--rate``, 3 kHz by
+default, into the node's default input queue); this process listens to every output and to
+/diagnostics. ``--transport callback``: the node in this process, its subscription callback
+called directly (outputs still published over DDS), with the callback's duration percentiles
+and Python's garbage collections.
 Reported: resident memory growth after warm-up, unit-norm error of the attitude at the end,
 exact counters, finite outputs, ``<phi^2>`` against 3Kt - K^2t^2/4. Then a seeded fuzz of
 ``--fuzz`` random messages (finite and non-finite values, random stamp orders), after which
@@ -22,8 +22,10 @@ import json
 import math
 import os
 from pathlib import Path
+import queue
 import struct
 import sys
+import threading
 import time
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -205,55 +207,52 @@ def soak_in_process(args) -> int:
     return 0 if ok else 1
 
 
-def _reliable_keep_all():
+def _reliable(depth: int = 1000):
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
-    return QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE)
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
+                      reliability=ReliabilityPolicy.RELIABLE)
 
 
-def publisher(messages: int, fuzz: int) -> None:
+def publisher(messages: int, fuzz: int, rate: float) -> None:
     """
     Publish the soak, then (on ``fuzz`` from stdin) the fuzz, as serialized Imu over DDS.
 
-    Reliable keep-all: when the node falls behind, the history fills and a publish blocks,
-    then fails, and is retried — as fast as the node keeps up, without loss.
+    Reliable, paced at ``rate`` Hz (a steady stream the node keeps up with; its input queue of
+    1000 absorbs the platform's stalls). Keep-all with a blocked publisher was tried first: it
+    put Fast DDS into retransmission and slowed the node to ~1.4 k msg/s, 3.5x its Python work
+    spent in DDS threads.
     """
     import rclpy
-    from rclpy._rclpy_pybind11 import RCLError
     from ck_attitude_monitor import cdr
     from sensor_msgs.msg import Imu
     rclpy.init()
     node = rclpy.create_node('endurance_publisher')
-    pub = node.create_publisher(Imu, 'imu/data_raw', _reliable_keep_all())
+    pub = node.create_publisher(Imu, 'imu/data_raw', _reliable())
     while pub.get_subscription_count() < 1:
         time.sleep(0.05)
     time.sleep(0.5)
-    blocked = 0
+    clock = {'t0': time.perf_counter(), 'sent': 0}
 
     def send(stamps, rates, cov0) -> None:
-        nonlocal blocked
         values = cdr.imu_values(angular_velocity=rates, n=len(stamps)).copy()
         values[:, cdr.IMU_ANGULAR_VELOCITY_COV.start] = cov0
-        rows = cdr.encode_stamped(stamps, 'imu_link', values)
-        for row in rows:
-            data = row.tobytes()
-            while True:
-                try:
-                    pub.publish(data)
-                    break
-                except RCLError:      # keep-all history full: the node is behind; retry
-                    blocked += 1
-                    time.sleep(0.001)
-    t0 = time.perf_counter()
+        for row in cdr.encode_stamped(stamps, 'imu_link', values):
+            delay = clock['t0'] + clock['sent'] / rate - time.perf_counter()
+            if delay > 0.001:                  # sleep to the message's slot (bursts < 1 ms)
+                time.sleep(delay)
+            pub.publish(row.tobytes())
+            clock['sent'] += 1
     for a in range(0, messages, 10_000):
         idx = np.arange(a, min(messages, a + 10_000))
         send(STAMP0 + idx * 1_000_000, SOAK_RATES[idx % 1000], 0.0)
-    print(json.dumps({'soak_sent': messages, 'seconds': time.perf_counter() - t0,
-                      'blocked_publishes': blocked}), flush=True)
+    print(json.dumps({'soak_sent': messages, 'rate_hz': rate,
+                      'seconds': time.perf_counter() - clock['t0']}), flush=True)
     if sys.stdin.readline().strip() == 'fuzz':
         samples = list(fuzz_samples(fuzz, soak_stamp(messages)))
+        clock['t0'], clock['sent'] = time.perf_counter(), 0
         send(np.array([x[0] for x in samples], np.int64), np.array([x[1] for x in samples]),
              np.array([x[2] for x in samples]))
-        print(json.dumps({'fuzz_sent': fuzz, 'blocked_publishes': blocked}), flush=True)
+        print(json.dumps({'fuzz_sent': fuzz}), flush=True)
     sys.stdin.readline()                       # until the harness is done with the node
     node.destroy_node()
     rclpy.try_shutdown()
@@ -306,6 +305,26 @@ class _Listener:
         return int(self.diag.get(key, 0))
 
 
+def _lines(proc) -> queue.Queue:
+    """Lines of ``proc``'s stdout, read by a thread (the harness keeps spinning meanwhile)."""
+    out: queue.Queue = queue.Queue()
+    threading.Thread(target=lambda: [out.put(x) for x in proc.stdout], daemon=True).start()
+    return out
+
+
+def _wait_line(lines: queue.Queue, spin_until, seconds: float) -> dict:
+    """Spin until the publisher reports (a JSON line); return it."""
+    box = []
+
+    def arrived() -> bool:
+        if not box and not lines.empty():
+            box.append(lines.get_nowait())
+        return bool(box)
+    if not spin_until(arrived, seconds):
+        raise RuntimeError('the publisher did not report')
+    return json.loads(box[0])
+
+
 def soak_over_dds(args) -> int:
     """Run the node as its own process (``python -m ...ros.node``); soak and fuzz over DDS."""
     import subprocess
@@ -319,15 +338,14 @@ def soak_over_dds(args) -> int:
     node_proc = subprocess.Popen(
         [sys.executable, '-m', 'ck_attitude_monitor.ros.node', '--ros-args',
          '-p', f'gyro_noise_density:={SOAK_DENSITY}', '-p', 'diagnostics_period:=0.5',
-         '-p', 'qos_overrides./imu/data_raw.subscription.reliability:=reliable',
-         '-p', 'qos_overrides./imu/data_raw.subscription.history:=keep_all'],
+         '-p', 'qos_overrides./imu/data_raw.subscription.reliability:=reliable'],
         env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     ctx = rclpy.context.Context()
     rclpy.init(context=ctx, domain_id=domain)
     harness = rclpy.create_node('endurance_harness', context=ctx)
     listen = _Listener(harness)
     after_reset = rclpy.create_node('endurance_after_reset', context=ctx)
-    probe = after_reset.create_publisher(Imu, 'imu/data_raw', _reliable_keep_all())
+    probe = after_reset.create_publisher(Imu, 'imu/data_raw', _reliable(10))
     client = after_reset.create_client(Trigger, 'attitude_monitor/reset')
     ex = make_executor(ctx)
     ex.add_node(harness)
@@ -343,16 +361,17 @@ def soak_over_dds(args) -> int:
         if not spin_until(lambda: bool(listen.diag), 30):
             raise RuntimeError('the node did not start')
         pub = subprocess.Popen([sys.executable, __file__, '_publisher', str(args.messages),
-                                str(args.fuzz)], env=env, stdin=subprocess.PIPE,
-                               stdout=subprocess.PIPE, text=True)
+                                str(args.fuzz), str(args.rate)], env=env,
+                               stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+        lines = _lines(pub)
         t0 = time.monotonic()
         spin_until(lambda: listen.count('samples accepted') >= args.warmup, 600)
         rss_warm = _rss_mb(node_proc.pid)
-        done = spin_until(lambda: listen.count('samples accepted') >= args.messages,
-                          args.messages / 500 + 120)
+        sent = _wait_line(lines, spin_until, args.messages / args.rate * 3 + 120)
+        spin_until(lambda: listen.count('samples accepted') >= args.messages, 5)
+        done = listen.count('samples accepted') >= args.messages
         seconds = time.monotonic() - t0
         spin_until(lambda: False, 1.2)          # the last outputs and diagnostics
-        sent = json.loads(pub.stdout.readline())
         q = listen.last['orientation']
         soak = {'transport': 'dds', 'messages': args.messages, 'complete': done,
                 'seconds': seconds, 'msg_per_s': args.messages / seconds,
@@ -373,10 +392,10 @@ def soak_over_dds(args) -> int:
         pub.stdin.write('fuzz\n')
         pub.stdin.flush()
         total = args.messages + args.fuzz
+        fuzz_sent = _wait_line(lines, spin_until, args.fuzz / args.rate * 3 + 120)
         processed = spin_until(lambda: listen.count('samples accepted')
-                               + listen.count('rejected total') >= total, args.fuzz / 200 + 120)
+                               + listen.count('rejected total') >= total, 5)
         spin_until(lambda: False, 1.2)
-        fuzz_sent = json.loads(pub.stdout.readline())
         d = dict(listen.diag)
         spin_until(client.service_is_ready, 10)
         future = client.call_async(Trigger.Request())
@@ -426,6 +445,8 @@ def main(argv=None) -> int:
     parser.add_argument('--messages', type=int, default=3_600_000)
     parser.add_argument('--fuzz', type=int, default=100_000)
     parser.add_argument('--warmup', type=int, default=100_000)
+    parser.add_argument('--rate', type=float, default=3000.0,
+                        help="dds: the publisher's rate, Hz (default 3000)")
     parser.add_argument('--transport', choices=['dds', 'callback'], default='dds',
                         help='dds: the node as its own process, fed over DDS (default); '
                              'callback: the node in-process, its subscription callback called '
@@ -437,6 +458,6 @@ def main(argv=None) -> int:
 
 if __name__ == '__main__':
     if len(sys.argv) > 1 and sys.argv[1] == '_publisher':
-        publisher(int(sys.argv[2]), int(sys.argv[3]))
+        publisher(int(sys.argv[2]), int(sys.argv[3]), float(sys.argv[4]))
     else:
         sys.exit(main())
