@@ -213,7 +213,7 @@ def _reliable(depth: int = 1000):
                       reliability=ReliabilityPolicy.RELIABLE)
 
 
-def publisher(messages: int, fuzz: int, rate: float) -> None:
+def publisher(messages: int, fuzz: int, rate: float, depth: int) -> None:
     """
     Publish the soak, then (on ``fuzz`` from stdin) the fuzz, as serialized Imu over DDS.
 
@@ -227,7 +227,7 @@ def publisher(messages: int, fuzz: int, rate: float) -> None:
     from sensor_msgs.msg import Imu
     rclpy.init()
     node = rclpy.create_node('endurance_publisher')
-    pub = node.create_publisher(Imu, 'imu/data_raw', _reliable())
+    pub = node.create_publisher(Imu, 'imu/data_raw', _reliable(depth))
     while pub.get_subscription_count() < 1:
         time.sleep(0.05)
     time.sleep(0.5)
@@ -361,7 +361,8 @@ def soak_over_dds(args) -> int:
         if not spin_until(lambda: bool(listen.diag), 30):
             raise RuntimeError('the node did not start')
         pub = subprocess.Popen([sys.executable, __file__, '_publisher', str(args.messages),
-                                str(args.fuzz), str(args.rate)], env=env,
+                                str(args.fuzz), str(args.rate), str(args.publisher_depth)],
+                               env=env,
                                stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
         lines = _lines(pub)
         t0 = time.monotonic()
@@ -373,7 +374,9 @@ def soak_over_dds(args) -> int:
         seconds = time.monotonic() - t0
         spin_until(lambda: False, 1.2)          # the last outputs and diagnostics
         q = listen.last['orientation']
-        soak = {'transport': 'dds', 'messages': args.messages, 'complete': done,
+        soak = {'transport': 'dds', 'rate_hz': args.rate, 'publisher_depth': args.publisher_depth,
+                'messages': args.messages, 'complete': done, 'lost': args.messages
+                - listen.count('samples accepted') - listen.count('rejected total'),
                 'seconds': seconds, 'msg_per_s': args.messages / seconds,
                 'publisher': sent, 'rss_after_warmup_mb': rss_warm,
                 'rss_end_mb': _rss_mb(node_proc.pid),
@@ -447,6 +450,8 @@ def main(argv=None) -> int:
     parser.add_argument('--warmup', type=int, default=100_000)
     parser.add_argument('--rate', type=float, default=3000.0,
                         help="dds: the publisher's rate, Hz (default 3000)")
+    parser.add_argument('--publisher-depth', type=int, default=1000,
+                        help="dds: the publisher's history depth (reliable keep-last)")
     parser.add_argument('--transport', choices=['dds', 'callback'], default='dds',
                         help='dds: the node as its own process, fed over DDS (default); '
                              'callback: the node in-process, its subscription callback called '
@@ -458,6 +463,6 @@ def main(argv=None) -> int:
 
 if __name__ == '__main__':
     if len(sys.argv) > 1 and sys.argv[1] == '_publisher':
-        publisher(int(sys.argv[2]), int(sys.argv[3]), float(sys.argv[4]))
+        publisher(int(sys.argv[2]), int(sys.argv[3]), float(sys.argv[4]), int(sys.argv[5]))
     else:
         sys.exit(main())
