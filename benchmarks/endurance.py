@@ -17,6 +17,7 @@ the node must still answer ``~/reset`` over DDS and publish.
 """
 
 import argparse
+import copy
 import gc
 import json
 import math
@@ -166,7 +167,7 @@ def soak_in_process(args) -> int:
         msg.angular_velocity.x, msg.angular_velocity.y, msg.angular_velocity.z = map(float, w)
         msg.angular_velocity_covariance[0] = cov0
         node._on_imu(msg)
-    after = node.estimator.health
+    after = copy.deepcopy(node.estimator.health)   # the counters now, before reset and probes
     processed = after.accepted + sum(after.rejected.values())
 
     client_node = rclpy.create_node('endurance_client', context=ctx)
@@ -394,10 +395,10 @@ def soak_over_dds(args) -> int:
 
         pub.stdin.write('fuzz\n')
         pub.stdin.flush()
-        total = args.messages + args.fuzz
+        soak_seen = soak['accepted'] + soak['rejected']
         fuzz_sent = _wait_line(lines, spin_until, args.fuzz / args.rate * 3 + 120)
         processed = spin_until(lambda: listen.count('samples accepted')
-                               + listen.count('rejected total') >= total, 5)
+                               + listen.count('rejected total') >= soak_seen + args.fuzz, 5)
         spin_until(lambda: False, 1.2)
         d = dict(listen.diag)
         spin_until(client.service_is_ready, 10)
@@ -413,7 +414,7 @@ def soak_over_dds(args) -> int:
         published = spin_until(lambda: listen.received['phi2'] - before >= 5, 10)
         fuzz = {'messages': args.fuzz, 'publisher': fuzz_sent, 'all_processed': processed,
                 'processed': int(d.get('samples accepted', 0)) + int(d.get('rejected total', 0))
-                - args.messages,
+                - soak_seen,
                 'accepted': int(d.get('samples accepted', 0)) - soak['accepted'],
                 'rejected_by_reason': {k[len('rejected '):]: int(v) for k, v in d.items()
                                        if k.startswith('rejected ') and k != 'rejected total'},
