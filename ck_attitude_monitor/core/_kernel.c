@@ -111,26 +111,28 @@ static void magnus4_theta(const double *a, const double *b, const double *rates,
     theta[2] = az + (ax * by - ay * bx);
 }
 
-static int check_sizes(Py_buffer *stamps, Py_buffer *rates, Py_buffer *committed,
-                       Py_buffer *out, Py_ssize_t lead, Py_ssize_t *n)
+/* Parse (stamps, rates, committed, out) and check their sizes for ``lead`` samples before the
+ * batch; on failure the buffers are released and an exception is set. */
+static void release(Py_buffer buf[4])
 {
-    *n = out->len / (Py_ssize_t)(4 * sizeof(double));
-    if (stamps->len != (*n + lead) * (Py_ssize_t)sizeof(int64_t)
-            || rates->len != (*n + lead) * (Py_ssize_t)(3 * sizeof(double))
-            || committed->len != (Py_ssize_t)(4 * sizeof(double))
-            || out->len != *n * (Py_ssize_t)(4 * sizeof(double))) {
+    for (int i = 0; i < 4; i++)
+        PyBuffer_Release(&buf[i]);
+}
+
+static int parse_batch(PyObject *args, Py_buffer buf[4], Py_ssize_t lead, Py_ssize_t *n)
+{
+    if (!PyArg_ParseTuple(args, "y*y*w*w*", &buf[0], &buf[1], &buf[2], &buf[3]))
+        return 0;
+    *n = buf[3].len / (Py_ssize_t)(4 * sizeof(double));
+    if (buf[0].len != (*n + lead) * (Py_ssize_t)sizeof(int64_t)
+            || buf[1].len != (*n + lead) * (Py_ssize_t)(3 * sizeof(double))
+            || buf[2].len != (Py_ssize_t)(4 * sizeof(double))
+            || buf[3].len != *n * (Py_ssize_t)(4 * sizeof(double))) {
         PyErr_SetString(PyExc_ValueError, "kernel: array sizes do not match");
+        release(buf);
         return 0;
     }
     return 1;
-}
-
-static void release(Py_buffer *a, Py_buffer *b, Py_buffer *c, Py_buffer *d)
-{
-    PyBuffer_Release(a);
-    PyBuffer_Release(b);
-    PyBuffer_Release(c);
-    PyBuffer_Release(d);
 }
 
 static void point_loop(const int64_t *t, const double *r, double *q, double *out, Py_ssize_t n)
@@ -164,6 +166,21 @@ static void point_loop(const int64_t *t, const double *r, double *q, double *out
     }
 }
 
+static void interval_loop(const int64_t *t, const double *r, double *q, double *out,
+                          Py_ssize_t n)
+{
+    double dq[4];
+    for (Py_ssize_t k = 0; k < n; k++) {
+        double h = (double)(t[k + 1] - t[k]) / NS_PER_S;
+        const double *w = r + 3 * (k + 1);
+        exp_rotvec(w[0] * h, w[1] * h, w[2] * h, dq);
+        quat_mul(q, dq, q);
+        renormalize(q);
+        for (int i = 0; i < 4; i++)
+            out[4 * k + i] = q[i];
+    }
+}
+
 PyDoc_STRVAR(point_batch_doc,
 "point_batch(stamps_ns, rates, committed, out)\n\n"
 "POINT rates: stamps_ns int64 (n + 3), rates float64 (n + 3, 3) with the three samples before\n"
@@ -172,20 +189,16 @@ PyDoc_STRVAR(point_batch_doc,
 
 static PyObject *point_batch(PyObject *self, PyObject *args)
 {
-    Py_buffer stamps, rates, committed, out;
+    Py_buffer buf[4];
     Py_ssize_t n;
     (void)self;
-    if (!PyArg_ParseTuple(args, "y*y*w*w*", &stamps, &rates, &committed, &out))
+    if (!parse_batch(args, buf, 3, &n))
         return NULL;
-    if (!check_sizes(&stamps, &rates, &committed, &out, 3, &n)) {
-        release(&stamps, &rates, &committed, &out);
-        return NULL;
-    }
     Py_BEGIN_ALLOW_THREADS
-    point_loop((const int64_t *)stamps.buf, (const double *)rates.buf, (double *)committed.buf,
-               (double *)out.buf, n);
+    point_loop((const int64_t *)buf[0].buf, (const double *)buf[1].buf, (double *)buf[2].buf,
+               (double *)buf[3].buf, n);
     Py_END_ALLOW_THREADS
-    release(&stamps, &rates, &committed, &out);
+    release(buf);
     Py_RETURN_NONE;
 }
 
@@ -197,32 +210,16 @@ PyDoc_STRVAR(interval_batch_doc,
 
 static PyObject *interval_batch(PyObject *self, PyObject *args)
 {
-    Py_buffer stamps, rates, committed, out;
+    Py_buffer buf[4];
     Py_ssize_t n;
     (void)self;
-    if (!PyArg_ParseTuple(args, "y*y*w*w*", &stamps, &rates, &committed, &out))
+    if (!parse_batch(args, buf, 1, &n))
         return NULL;
-    if (!check_sizes(&stamps, &rates, &committed, &out, 1, &n)) {
-        release(&stamps, &rates, &committed, &out);
-        return NULL;
-    }
     Py_BEGIN_ALLOW_THREADS
-    const int64_t *t = (const int64_t *)stamps.buf;
-    const double *r = (const double *)rates.buf;
-    double *q = (double *)committed.buf, *o = (double *)out.buf, dq[4];
-    for (Py_ssize_t k = 0; k < n; k++) {
-        double h = (double)(t[k + 1] - t[k]) / NS_PER_S;
-        const double *w = r + 3 * (k + 1);
-        exp_rotvec(w[0] * h, w[1] * h, w[2] * h, dq);
-        quat_mul(q, dq, q);
-        renormalize(q);
-        o[4 * k] = q[0];
-        o[4 * k + 1] = q[1];
-        o[4 * k + 2] = q[2];
-        o[4 * k + 3] = q[3];
-    }
+    interval_loop((const int64_t *)buf[0].buf, (const double *)buf[1].buf, (double *)buf[2].buf,
+                  (double *)buf[3].buf, n);
     Py_END_ALLOW_THREADS
-    release(&stamps, &rates, &committed, &out);
+    release(buf);
     Py_RETURN_NONE;
 }
 
