@@ -36,8 +36,9 @@ os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 import numpy as np  # noqa: E402, I100
 
 
-def rss_mb() -> float:
-    for line in open('/proc/self/status'):
+def rss_mb(pid='self') -> float:
+    """Resident memory of a process (this one by default), MB, from /proc/<pid>/status."""
+    for line in open(f'/proc/{pid}/status'):
         if line.startswith('VmRSS:'):
             return int(line.split()[1]) / 1024
     return float('nan')
@@ -259,13 +260,6 @@ def publisher(messages: int, fuzz: int, rate: float, depth: int) -> None:
     rclpy.try_shutdown()
 
 
-def _rss_mb(pid: int) -> float:
-    for line in open(f'/proc/{pid}/status'):
-        if line.startswith('VmRSS:'):
-            return int(line.split()[1]) / 1024
-    return float('nan')
-
-
 class _Listener:
     """The harness's view of the node: /diagnostics counters and the latest of each output."""
 
@@ -368,7 +362,7 @@ def soak_over_dds(args) -> int:
         lines = _lines(pub)
         t0 = time.monotonic()
         spin_until(lambda: listen.count('samples accepted') >= args.warmup, 600)
-        rss_warm = _rss_mb(node_proc.pid)
+        rss_warm = rss_mb(node_proc.pid)
         sent = _wait_line(lines, spin_until, args.messages / args.rate * 3 + 120)
         spin_until(lambda: listen.count('samples accepted') >= args.messages, 5)
         done = listen.count('samples accepted') >= args.messages
@@ -380,7 +374,7 @@ def soak_over_dds(args) -> int:
                 - listen.count('samples accepted') - listen.count('rejected total'),
                 'seconds': seconds, 'msg_per_s': args.messages / seconds,
                 'publisher': sent, 'rss_after_warmup_mb': rss_warm,
-                'rss_end_mb': _rss_mb(node_proc.pid),
+                'rss_end_mb': rss_mb(node_proc.pid),
                 'unit_norm_error': abs(math.sqrt(sum(c * c for c in q)) - 1.0) if q else None,
                 'accepted': listen.count('samples accepted'),
                 'rejected': listen.count('rejected total'),
