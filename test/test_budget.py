@@ -207,17 +207,21 @@ def test_the_budget_kernel_is_built():
 def test_budget_kernel_rejects_bad_arguments():
     k = budget_module._ckernel
     q = (1.0, 0.0, 0.0, 0.0)
-    with pytest.raises(ValueError, match='122 float64'):
+    size = budget_module._STATE_SIZE
+    with pytest.raises(ValueError, match=f'{size} float64'):
         k.step(np.zeros(5), 0.01, q, q, (0.0, 0.0, 0.0))
     with pytest.raises(ValueError, match='expected 3 floats'):
-        k.step(np.zeros(122), 0.01, q, q, (0.0, 0.0))
+        k.step(np.zeros(size), 0.01, q, q, (0.0, 0.0))
     with pytest.raises(TypeError):
-        k.step(np.zeros(122), 0.01, q, q, ('a', 0.0, 0.0))
+        k.step(np.zeros(size), 0.01, q, q, ('a', 0.0, 0.0))
     with pytest.raises(ValueError, match='sizes do not match'):
         k.bound(np.zeros(7), np.zeros((2, 6)), np.zeros(2))
     with pytest.raises(ValueError, match='sizes do not match'):
-        k.batch(np.zeros(122), np.zeros(3), np.zeros(4), np.zeros((3, 4)), np.zeros((2, 3)),
-                np.zeros((3, 5)), np.zeros((3, 6)))
+        k.batch(np.zeros(size), np.zeros(3), np.zeros(4), np.zeros((3, 4)), np.zeros((2, 3)),
+                np.zeros((3, 6)), np.zeros((3, 5)))
+    with pytest.raises(ValueError, match='sizes do not match'):      # traces of the wrong size
+        k.batch(np.zeros(size), np.zeros(3), np.zeros(4), np.zeros((3, 4)), np.zeros((3, 3)),
+                np.zeros((3, 6)), np.zeros((3, 4)))
 
 
 @pytest.mark.parametrize('kernel', [True, False])

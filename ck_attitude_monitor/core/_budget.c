@@ -4,13 +4,14 @@
  *
  * The step formulas of budget.py (its module docstring: PAPER.md "Beyond the paper"), in the same
  * order of operations as its Python-float streaming path: C is the mean of the attitudes at the
- * step's ends, the Gauss-Markov decay is step-exact (e^{-h/tau}, beta - 1 + e^{-beta} by its
- * Taylor series below 0.1). The tests check this kernel against the Python streaming and numpy
- * batch paths to 1e-12.
+ * step's ends; each term adds its X (3x3) and W (3) to the step's, from its sums before the
+ * step, and the total covariance takes dSigma = C X^T + X C^T + C diag(W) C^T once; the
+ * Gauss-Markov decay is step-exact (e^{-h/tau}, beta - 1 + e^{-beta} by its Taylor series below
+ * 0.1). The tests check this kernel against the Python streaming and numpy batch paths to 1e-12.
  *
- * All state lives in one float64 buffer (layout below, mirrored by budget._LAYOUT): the
- * parameters, the 76 running sums of the five terms and the frozen covariances of earlier
- * settings. Arrays come through the buffer protocol (C-contiguous float64), no numpy headers.
+ * All state lives in one float64 buffer (layout below, mirrored by budget.py): the parameters,
+ * the terms' running sums, the total covariance and the frozen traces of earlier settings.
+ * Arrays come through the buffer protocol (C-contiguous float64), no numpy headers.
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -26,17 +27,17 @@
 #define P_VSF 11        /* scale-factor variance */
 #define P_VMIS 12       /* misalignment variance */
 /* running sums */
-#define S_BIAS_A 16
-#define S_RW_T 25
-#define S_RW_A 26
-#define S_RW_P 35
-#define S_RW_Q 44
-#define S_GM_H 50
-#define S_GM_S 59
-#define S_SF_G 65
-#define S_MIS_G 74
-#define S_OFFSET 92     /* 5 x 6 frozen covariances, in the order of the terms */
-#define STATE_SIZE 122
+#define S_BIAS_A 16     /* A = int C */
+#define S_RW_T 25       /* time since the term started */
+#define S_RW_K 26       /* K = int r C(r) dr */
+#define S_RW_TR 35      /* the term's trace */
+#define S_GM_H 36       /* H = int e^{-(t-r)/tau} C dr */
+#define S_GM_TR 45      /* the term's trace */
+#define S_SF_G 46       /* int C diag(w) */
+#define S_MIS_G 55      /* g_ij = int C[:, i] w_j, 3 x 6 */
+#define S_SIGMA 73      /* the total covariance, six entries */
+#define S_FROZEN 79     /* the frozen traces of the five terms */
+#define STATE_SIZE 84
 #define TERMS 5
 
 #define SERIES_BETA 0.1
@@ -58,19 +59,14 @@ static void rotation(const double *q, double *c)
     c[8] = 1.0 - 2.0 * (xx + yy);
 }
 
-/* budget._gram: six entries of a D a^T (3x3 a; D = diag(wt) or I when wt is NULL) */
+/* budget._gram: six entries of a diag(wt) a^T (3x3 a) */
 static void gram(const double *a, const double *wt, double *out)
 {
     double b[9];
-    if (wt != NULL) {
-        for (int k = 0; k < 3; k++) {
-            b[3 * k] = a[3 * k] * wt[0];
-            b[3 * k + 1] = a[3 * k + 1] * wt[1];
-            b[3 * k + 2] = a[3 * k + 2] * wt[2];
-        }
-    } else {
-        for (int k = 0; k < 9; k++)
-            b[k] = a[k];
+    for (int k = 0; k < 3; k++) {
+        b[3 * k] = a[3 * k] * wt[0];
+        b[3 * k + 1] = a[3 * k + 1] * wt[1];
+        b[3 * k + 2] = a[3 * k + 2] * wt[2];
     }
     out[0] = a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
     out[1] = a[0] * b[3] + a[1] * b[4] + a[2] * b[5];
@@ -92,6 +88,13 @@ static void sym_product(const double *a, const double *b, double *out)
     out[3] = d11 + d11;
     out[4] = a[3] * b[6] + a[4] * b[7] + a[5] * b[8] + b[3] * a[6] + b[4] * a[7] + b[5] * a[8];
     out[5] = d22 + d22;
+}
+
+/* budget._dot9: Frobenius product */
+static double dot9(const double *a, const double *b)
+{
+    return (a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3] + a[4] * b[4]
+            + a[5] * b[5] + a[6] * b[6] + a[7] * b[7] + a[8] * b[8]);
 }
 
 /* budget._SERIES: (-1)^m / m!, correctly rounded (as Python's int / int), set at import */
@@ -136,56 +139,86 @@ static void gm_weights(double tau, double h, Weights *wt)
 static const int OFF_I[6] = {0, 0, 1, 1, 2, 2};
 static const int OFF_J[6] = {1, 2, 0, 2, 0, 1};
 
-/* One step (Budget.step) given C at the step's ends: the terms that are on. ``wt`` caches the
- * Gauss-Markov weights of the last step length (kept while it repeats, as in budget.py). */
+/* One step (Budget.step) given C at the step's ends: the terms that are on, in their order,
+ * each adding to the step's X and W from its sums before the step, then the total. ``wt``
+ * caches the Gauss-Markov weights of the last step length (kept while it repeats). */
 static void step_c(double *s, double h, const double *c0, const double *c1, const double *w,
                    Weights *wt)
 {
-    double c[9], x[6], y[6], z[6];
+    double c[9], x[9] = {0.0}, wd[3] = {0.0}, d[6], e[6];
     for (int k = 0; k < 9; k++)
         c[k] = 0.5 * (c0[k] + c1[k]);
-    if (s[P_ON + 1] || s[P_ON + 2])
-        gram(c, NULL, z);                                    /* shared by both terms */
-    if (s[P_ON]) {                                           /* BiasTerm.step */
+    if (s[P_ON]) {                                           /* BiasTerm */
         double *a = s + S_BIAS_A;
+        double hv[3] = {h * s[P_VB], h * s[P_VB + 1], h * s[P_VB + 2]};
+        for (int k = 0; k < 9; k++)
+            x[k] = x[k] + hv[k % 3] * a[k];
+        for (int j = 0; j < 3; j++)
+            wd[j] = wd[j] + h * hv[j];
         for (int k = 0; k < 9; k++)
             a[k] = a[k] + h * c[k];
     }
-    if (s[P_ON + 1]) {                                       /* RandomWalkTerm.step */
-        double *a = s + S_RW_A, *p = s + S_RW_P, *qm = s + S_RW_Q;
-        double h2 = 0.5 * h * h, h3 = h * h * h / 3.0;
-        gram(a, NULL, x);
-        sym_product(a, c, y);
+    if (s[P_ON + 1]) {                                       /* RandomWalkTerm */
+        double q = s[P_Q], t0 = s[S_RW_T], *kmat = s + S_RW_K;
+        double g = h * h * (3.0 * t0 + h) / 6.0;
+        double qh = q * h, wq = 2.0 * q * g;
         for (int k = 0; k < 9; k++)
-            p[k] = p[k] + (h * a[k] + h2 * c[k]);
-        for (int k = 0; k < 6; k++)
-            qm[k] = qm[k] + (h * x[k] + h2 * y[k] + h3 * z[k]);
+            x[k] = x[k] + qh * kmat[k];
+        for (int j = 0; j < 3; j++)
+            wd[j] = wd[j] + wq;
+        s[S_RW_TR] += q * (h * (2.0 * dot9(c, kmat)) + 2.0 * g * dot9(c, c));
+        double kk = h * (t0 + 0.5 * h);
         for (int k = 0; k < 9; k++)
-            a[k] = a[k] + h * c[k];
-        s[S_RW_T] += h;
+            kmat[k] = kmat[k] + kk * c[k];
+        s[S_RW_T] = t0 + h;
     }
-    if (s[P_ON + 2]) {                                       /* GaussMarkovTerm.step */
+    if (s[P_ON + 2]) {                                       /* GaussMarkovTerm */
         if (wt->h != h)
             gm_weights(s[P_TAU], h, wt);
-        double decay = wt->decay, grow = wt->grow, quad = wt->quad;
-        double *hm = s + S_GM_H, *sm = s + S_GM_S;
-        sym_product(c, hm, x);
-        for (int k = 0; k < 6; k++)
-            sm[k] = sm[k] + grow * x[k] + quad * z[k];
+        double v = s[P_VGM], *hm = s + S_GM_H;
+        double vg = v * wt->grow, vq = v * wt->quad;
         for (int k = 0; k < 9; k++)
-            hm[k] = decay * hm[k] + grow * c[k];
-    }
-    if (s[P_ON + 3]) {                                       /* ScaleFactorTerm.step */
-        double *g = s + S_SF_G;
+            x[k] = x[k] + vg * hm[k];
+        for (int j = 0; j < 3; j++)
+            wd[j] = wd[j] + vq;
+        s[S_GM_TR] += v * (wt->grow * (2.0 * dot9(c, hm)) + wt->quad * dot9(c, c));
         for (int k = 0; k < 9; k++)
-            g[k] = g[k] + h * c[k] * w[k % 3];
+            hm[k] = wt->decay * hm[k] + wt->grow * c[k];
     }
-    if (s[P_ON + 4]) {                                       /* MisalignmentTerm.step */
-        double *g = s + S_MIS_G;
+    if (s[P_ON + 3]) {                                       /* ScaleFactorTerm */
+        double *g = s + S_SF_G, vh = s[P_VSF] * h;
+        double vw[3] = {vh * w[0], vh * w[1], vh * w[2]};
+        double hw[3] = {h * w[0], h * w[1], h * w[2]};
+        for (int k = 0; k < 9; k++)
+            x[k] = x[k] + vw[k % 3] * g[k];
+        for (int j = 0; j < 3; j++)
+            wd[j] = wd[j] + vw[j] * (h * w[j]);
+        for (int k = 0; k < 9; k++)
+            g[k] = g[k] + c[k] * hw[k % 3];
+    }
+    if (s[P_ON + 4]) {                                       /* MisalignmentTerm */
+        double *g = s + S_MIS_G, vh = s[P_VMIS] * h;
+        double vw[3] = {vh * w[0], vh * w[1], vh * w[2]};
+        double hw[3] = {h * w[0], h * w[1], h * w[2]};
+        double xm[9] = {0.0};
         for (int k = 0; k < 3; k++)
             for (int m = 0; m < 6; m++)
-                g[6 * k + m] = g[6 * k + m] + h * c[3 * k + OFF_I[m]] * w[OFF_J[m]];
+                xm[3 * k + OFF_I[m]] = xm[3 * k + OFF_I[m]] + vw[OFF_J[m]] * g[6 * k + m];
+        for (int k = 0; k < 9; k++)
+            x[k] = x[k] + xm[k];
+        double w0 = w[0] * w[0], w1 = w[1] * w[1], w2 = w[2] * w[2];
+        wd[0] = wd[0] + vh * (h * (w1 + w2));
+        wd[1] = wd[1] + vh * (h * (w0 + w2));
+        wd[2] = wd[2] + vh * (h * (w0 + w1));
+        for (int k = 0; k < 3; k++)
+            for (int m = 0; m < 6; m++)
+                g[6 * k + m] = g[6 * k + m] + c[3 * k + OFF_I[m]] * hw[OFF_J[m]];
     }
+    sym_product(c, x, d);
+    gram(c, wd, e);
+    double *sigma = s + S_SIGMA;
+    for (int k = 0; k < 6; k++)
+        sigma[k] = sigma[k] + (d[k] + e[k]);
 }
 
 /* One step between attitudes (w, x, y, z). */
@@ -198,67 +231,26 @@ static void step(double *s, double h, const double *qb, const double *qa, const 
     step_c(s, h, c0, c1, w, &wt);
 }
 
-/* The terms' covariances now (each term's cov(), 6 entries), 5 x 6; a term that is off is
- * not written. */
-static void covariances_on(const double *s, double *out)
+/* Each term's trace now (frozen traces included; the sums' part only for a term that is on). */
+static void traces_now(const double *s, double *tr)
 {
-    double x[6], y[6];
-    if (s[P_ON])
-        gram(s + S_BIAS_A, s + P_VB, out);
-    if (s[P_ON + 1]) {
-        double q = s[P_Q], t = s[S_RW_T];
-        const double *a = s + S_RW_A, *qm = s + S_RW_Q;
-        gram(a, NULL, x);
-        sym_product(a, s + S_RW_P, y);
-        for (int k = 0; k < 6; k++)
-            out[6 + k] = q * (t * x[k] - y[k] + qm[k]);
+    for (int t = 0; t < TERMS; t++)
+        tr[t] = s[S_FROZEN + t];
+    if (s[P_ON]) {
+        const double *a = s + S_BIAS_A;
+        tr[0] += (s[P_VB] * (a[0] * a[0] + a[3] * a[3] + a[6] * a[6])
+                  + s[P_VB + 1] * (a[1] * a[1] + a[4] * a[4] + a[7] * a[7])
+                  + s[P_VB + 2] * (a[2] * a[2] + a[5] * a[5] + a[8] * a[8]));
     }
+    if (s[P_ON + 1])
+        tr[1] += s[S_RW_TR];
     if (s[P_ON + 2])
-        for (int k = 0; k < 6; k++)
-            out[12 + k] = s[P_VGM] * s[S_GM_S + k];
-    if (s[P_ON + 3]) {
-        gram(s + S_SF_G, NULL, x);
-        for (int k = 0; k < 6; k++)
-            out[18 + k] = s[P_VSF] * x[k];
-    }
-    if (s[P_ON + 4]) {
-        double left[9], right[9];
-        const double *g = s + S_MIS_G;
-        for (int k = 0; k < 3; k++)
-            for (int m = 0; m < 3; m++) {
-                left[3 * k + m] = g[6 * k + m];
-                right[3 * k + m] = g[6 * k + 3 + m];
-            }
-        gram(left, NULL, x);
-        gram(right, NULL, y);
-        for (int k = 0; k < 6; k++)
-            out[24 + k] = s[P_VMIS] * (x[k] + y[k]);
-    }
-}
-
-/* The terms' covariances now, zero for a term that is off. */
-static void covariances(const double *s, double *out)
-{
-    for (int k = 0; k < TERMS * 6; k++)
-        out[k] = 0.0;
-    covariances_on(s, out);
-}
-
-/* Per-term traces (offsets included) and the total six entries, from covariances(). */
-static void summary(const double *s, double *traces, double *total)
-{
-    double cov[TERMS * 6];
-    covariances(s, cov);
-    for (int k = 0; k < 6; k++)
-        total[k] = 0.0;
-    for (int t = 0; t < TERMS; t++) {
-        double e[6];
-        for (int k = 0; k < 6; k++) {
-            e[k] = s[S_OFFSET + 6 * t + k] + cov[6 * t + k];
-            total[k] += e[k];
-        }
-        traces[t] = e[0] + e[3] + e[5];
-    }
+        tr[2] += s[S_GM_TR];
+    if (s[P_ON + 3])
+        tr[3] += s[P_VSF] * dot9(s + S_SF_G, s + S_SF_G);
+    if (s[P_ON + 4])
+        tr[4] += s[P_VMIS] * (dot9(s + S_MIS_G, s + S_MIS_G)
+                              + dot9(s + S_MIS_G + 9, s + S_MIS_G + 9));
 }
 
 /* gchi.eigvalsh3 (closed form, same operations) then QuantileTable.lookup (bilinear). */
@@ -334,7 +326,8 @@ static int get_state(PyObject *obj, Py_buffer *view)
         return 0;
     if (view->len != (Py_ssize_t)(STATE_SIZE * sizeof(double))) {
         PyBuffer_Release(view);
-        PyErr_SetString(PyExc_ValueError, "budget kernel: the state must be 122 float64");
+        PyErr_Format(PyExc_ValueError, "budget kernel: the state must be %d float64",
+                     STATE_SIZE);
         return 0;
     }
     return 1;
@@ -366,7 +359,7 @@ static int tuple_doubles(PyObject *t, double *out, Py_ssize_t n)
 PyDoc_STRVAR(step_doc,
 "step(state, h, q_before, q_after, w)\n\n"
 "One step of h s between attitudes (w, x, y, z) (tuples) at mean body rate w (tuple of 3);\n"
-"state float64 (122,) is updated in place (Budget.step).");
+"state float64 (84,) is updated in place (Budget.step).");
 
 static PyObject *py_step(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
 {
@@ -392,8 +385,8 @@ static PyObject *py_step(PyObject *self, PyObject *const *args, Py_ssize_t nargs
 
 PyDoc_STRVAR(summary_doc,
 "summary(state) -> tuple\n\n"
-"The five terms' traces (frozen offsets included, in the order of the terms) and the six\n"
-"entries of their sum now: 11 floats (Budget.summary).");
+"The five terms' traces (frozen traces included, in the order of the terms) and the six\n"
+"entries of the total covariance now: 11 floats (Budget.summary).");
 
 static PyObject *py_summary(PyObject *self, PyObject *arg)
 {
@@ -402,7 +395,8 @@ static PyObject *py_summary(PyObject *self, PyObject *arg)
     (void)self;
     if (!get_state(arg, &view))
         return NULL;
-    summary((const double *)view.buf, out, out + TERMS);
+    traces_now((const double *)view.buf, out);
+    memcpy(out + TERMS, (const double *)view.buf + S_SIGMA, 6 * sizeof(double));
     PyBuffer_Release(&view);
     PyObject *t = PyTuple_New(TERMS + 6);
     if (t == NULL)
@@ -418,52 +412,39 @@ static PyObject *py_summary(PyObject *self, PyObject *arg)
     return t;
 }
 
-PyDoc_STRVAR(cov_doc,
-"cov(state, out)\n\n"
-"Each term's covariance now into out float64 (5, 6) (zero when off; offsets not included).");
-
-static PyObject *py_cov(PyObject *self, PyObject *args)
-{
-    Py_buffer buf[2];
-    (void)self;
-    if (!PyArg_ParseTuple(args, "w*w*", &buf[0], &buf[1]))
-        return NULL;
-    if (buf[0].len != (Py_ssize_t)(STATE_SIZE * sizeof(double))
-            || buf[1].len != (Py_ssize_t)(TERMS * 6 * sizeof(double))) {
-        PyBuffer_Release(&buf[0]);
-        PyBuffer_Release(&buf[1]);
-        PyErr_SetString(PyExc_ValueError, "budget kernel: array sizes do not match");
-        return NULL;
-    }
-    covariances((const double *)buf[0].buf, (double *)buf[1].buf);
-    PyBuffer_Release(&buf[0]);
-    PyBuffer_Release(&buf[1]);
-    Py_RETURN_NONE;
-}
-
 PyDoc_STRVAR(batch_doc,
-"batch(state, h, q_first, att, w, traces, total)\n\n"
-"n steps (Budget.steps): h float64 (n,), q_first float64 (4,) the attitude before the first\n"
-"step, att float64 (n, 4) the attitude after each, w float64 (n, 3) mean rates; state updated\n"
-"in place; traces float64 (n, 5) receives each term's trace, total (n, 6) the six entries of\n"
-"the terms' sum after each step (frozen offsets included).");
+"batch(state, h, q_first, att, w, total, traces)\n\n"
+"n steps (Budget.steps_summary): h float64 (n,), q_first float64 (4,) the attitude before the\n"
+"first step, att float64 (n, 4) the attitude after each, w float64 (n, 3) mean rates; state\n"
+"updated in place; total float64 (n, 6) receives the six entries of the total covariance after\n"
+"each step, traces float64 (n, 5) (or None: not computed) each term's trace.");
 
 static PyObject *py_batch(PyObject *self, PyObject *args)
 {
     Py_buffer b[7];
+    PyObject *traces_obj;
     Py_ssize_t n;
+    int nbuf = 6;
     (void)self;
-    if (!PyArg_ParseTuple(args, "w*y*y*y*y*w*w*", &b[0], &b[1], &b[2], &b[3], &b[4], &b[5],
-                          &b[6]))
+    if (!PyArg_ParseTuple(args, "w*y*y*y*y*w*O", &b[0], &b[1], &b[2], &b[3], &b[4], &b[5],
+                          &traces_obj))
         return NULL;
+    if (traces_obj != Py_None) {
+        if (PyObject_GetBuffer(traces_obj, &b[6], PyBUF_WRITABLE | PyBUF_C_CONTIGUOUS) < 0) {
+            for (int i = 0; i < 6; i++)
+                PyBuffer_Release(&b[i]);
+            return NULL;
+        }
+        nbuf = 7;
+    }
     n = b[1].len / (Py_ssize_t)sizeof(double);
     if (b[0].len != (Py_ssize_t)(STATE_SIZE * sizeof(double))
             || b[2].len != (Py_ssize_t)(4 * sizeof(double))
             || b[3].len != n * (Py_ssize_t)(4 * sizeof(double))
             || b[4].len != n * (Py_ssize_t)(3 * sizeof(double))
-            || b[5].len != n * (Py_ssize_t)(TERMS * sizeof(double))
-            || b[6].len != n * (Py_ssize_t)(6 * sizeof(double))) {
-        for (int i = 0; i < 7; i++)
+            || b[5].len != n * (Py_ssize_t)(6 * sizeof(double))
+            || (nbuf == 7 && b[6].len != n * (Py_ssize_t)(TERMS * sizeof(double)))) {
+        for (int i = 0; i < nbuf; i++)
             PyBuffer_Release(&b[i]);
         PyErr_SetString(PyExc_ValueError, "budget kernel: array sizes do not match");
         return NULL;
@@ -472,49 +453,30 @@ static PyObject *py_batch(PyObject *self, PyObject *args)
     double *s = (double *)b[0].buf;
     const double *h = (const double *)b[1].buf, *att = (const double *)b[3].buf;
     const double *w = (const double *)b[4].buf;
-    double *traces = (double *)b[5].buf, *total = (double *)b[6].buf;
+    double *total = (double *)b[5].buf;
+    double *traces = nbuf == 7 ? (double *)b[6].buf : NULL;
     double local[STATE_SIZE];                /* a private copy: no aliasing with the outputs */
     double c[2][9];                          /* C at the step's ends; the end is reused */
     Weights wt = {NAN, 0.0, 0.0, 0.0};
-    double cov[TERMS * 6] = {0.0}, offsum[6] = {0.0}, offtr[TERMS];
-    int on[TERMS], count = 0;
     memcpy(local, s, sizeof(local));
-    for (int t = 0; t < TERMS; t++) {            /* frozen offsets: constant over the batch */
-        const double *o = local + S_OFFSET + 6 * t;
-        for (int j = 0; j < 6; j++)
-            offsum[j] += o[j];
-        offtr[t] = o[0] + o[3] + o[5];
-        if (local[P_ON + t])
-            on[count++] = t;
-    }
     rotation((const double *)b[2].buf, c[0]);
     for (Py_ssize_t k = 0; k < n; k++) {
         double *c0 = c[k & 1], *c1 = c[(k + 1) & 1];
-        double *tr = traces + TERMS * k, *tot = total + 6 * k;
         rotation(att + 4 * k, c1);
         step_c(local, h[k], c0, c1, w + 3 * k, &wt);
-        covariances_on(local, cov);
-        for (int j = 0; j < 6; j++)
-            tot[j] = offsum[j];
-        for (int t = 0; t < TERMS; t++)
-            tr[t] = offtr[t];
-        for (int i = 0; i < count; i++) {
-            const double *e = cov + 6 * on[i];
-            for (int j = 0; j < 6; j++)
-                tot[j] += e[j];
-            tr[on[i]] += e[0] + e[3] + e[5];
-        }
+        memcpy(total + 6 * k, local + S_SIGMA, 6 * sizeof(double));
+        if (traces != NULL)
+            traces_now(local, traces + TERMS * k);
     }
     memcpy(s, local, sizeof(local));
     Py_END_ALLOW_THREADS
-    for (int i = 0; i < 7; i++)
+    for (int i = 0; i < nbuf; i++)
         PyBuffer_Release(&b[i]);
     Py_RETURN_NONE;
 }
 
 static PyMethodDef methods[] = {
     {"step", (PyCFunction)(void (*)(void))py_step, METH_FASTCALL, step_doc},
-    {"cov", py_cov, METH_VARARGS, cov_doc},
     {"summary", py_summary, METH_O, summary_doc},
     {"batch", py_batch, METH_VARARGS, batch_doc},
     {"bound", py_bound, METH_VARARGS, bound_doc},

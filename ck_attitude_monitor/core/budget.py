@@ -8,30 +8,37 @@ of Gaussian inputs, so e is Gaussian with the covariance ``Sigma = sum of the te
 
 Discretisation (the same for every term, step-exact for it): over a step of length h between
 two accepted samples, C is the mean ``Cb = (C(q_before) + C(q_after)) / 2`` of the attitudes at
-its ends and w the step's mean rate ``wb`` (given by the caller). With ``A = int C ds``:
+its ends and w the step's mean rate ``wb`` (given by the caller). Each term's covariance is
+advanced by an exact increment of the form ``dSigma = Cb X^T + X Cb^T + Cb diag(W) Cb^T``, with
+``X`` (3x3) and ``W`` (3) from the term's running sums *before* the step; the terms' X and W
+add, so the total ``Sigma`` costs one such update a step. With ``A = int C ds``:
 
-* constant bias ``b0 ~ N(0, diag(sb^2))``: ``Sigma = A diag(sb^2) A^T``; A += h Cb.
-* bias random walk (``db/dt`` white, density sqrt(q) per axis, ``b(0) = 0``):
-  ``e = int_0^t (A(t) - A(r)) w(r) dr`` so ``Sigma = q [t A A^T - A P^T - P A^T + Q]``,
-  ``P = int A dr``, ``Q = int A A^T dr``; with A linear over a step,
-  ``dP = h A + h^2/2 Cb``, ``dQ = h A A^T + h^2/2 (A Cb^T + Cb A^T) + h^3/3 Cb Cb^T`` (exact).
+* constant bias ``b0 ~ N(0, diag(sb^2))``: ``Sigma = A D A^T`` (D = diag(sb^2)); A += h Cb, so
+  ``X = h A D``, ``W = h^2 D``. Trace ``sum_j D_j |A[:, j]|^2``.
+* bias random walk (``db/dt`` white, density sqrt(q) per axis, ``b(0) = 0``): with the bias b,
+  ``d/dt E[e b^T] = C E[b b^T] = q t C``, so ``E[e b^T] = q K``, ``K = int r C(r) dr``, and
+  ``dSigma/dt = q (C K^T + K C^T)``; over a step from t0 (K quadratic in r there)
+  ``dK = h (t0 + h/2) Cb``, ``X = q h K``, ``W = 2 q g I``, ``g = h^2 (3 t0 + h) / 6``
+  (static: ``Sigma = q t^3 / 3 I``). Its trace is summed with it.
 * Gauss-Markov bias (``E g(s) g(r)^T = s^2 e^{-|s-r|/tau} I``, stationary):
   ``H = int_0^t e^{-(t-r)/tau} C dr`` and ``dSigma/dt = s^2 (C H^T + H C^T)``; over a step
-  with ``beta = h/tau``, ``E = e^{-beta}``: ``H' = E H + tau (1 - E) Cb`` and
-  ``dS = tau (1 - E)(Cb H^T + H Cb^T) + 2 tau^2 (beta - 1 + E) Cb Cb^T`` (exact for constant
-  Cb: no ``1 - h/tau``), ``Sigma = s^2 S``. Static: ``tr = 6 s^2 tau^2 (t/tau - 1 + e^{-t/tau})``.
+  with ``beta = h/tau``, ``E = e^{-beta}``: ``H' = E H + tau (1 - E) Cb``, ``X = s^2 tau (1 - E)
+  H``, ``W = 2 s^2 tau^2 (beta - 1 + E) I`` (exact for constant Cb: no ``1 - h/tau``). Static:
+  ``tr = 6 s^2 tau^2 (t/tau - 1 + e^{-t/tau})``. Its trace is summed with it.
 * scale factor ``s_i ~ N(0, ss^2)``: ``e = sum_i s_i int C[:, i] w_i``:
-  ``Sigma = ss^2 Gd Gd^T`` with ``Gd = int C diag(w) ds``.
+  ``Sigma = ss^2 Gd Gd^T`` with ``Gd = int C diag(w) ds``: ``X = ss^2 h Gd diag(wb)``,
+  ``W = ss^2 h^2 wb^2``.
 * misalignment ``M_ij ~ N(0, sm^2)``, i != j: ``Sigma = sm^2 sum_{i!=j} g_ij g_ij^T``,
-  ``g_ij = int C[:, i] w_j ds`` (18 accumulators; diagonal excluded).
+  ``g_ij = int C[:, i] w_j ds`` (18 sums; diagonal excluded): column i of X is
+  ``sm^2 h sum_{j!=i} wb_j g_ij``, ``W_i = sm^2 h^2 sum_{j!=i} wb_j^2``.
 
 Matrices are lists of components (row-major 3x3: ``m[3 i + j]``); symmetric results are the six
 entries ``(xx, xy, xz, yy, yz, zz)``. The step formulas are written once and run on Python floats
-(streaming, :meth:`Budget.step`) or on arrays (batch, :meth:`Budget.steps`, cumulative sums and a
-blocked exponential scan); the two agree to rounding. When the compiled kernel ``_budget.c`` is
-built, a :class:`Budget` keeps the 76 running sums in one float64 buffer and runs the same
-Python-float formulas there, step by step (streaming and batch); the Python/numpy path is the
-fallback and the tests' reference.
+(streaming, :meth:`Budget.step`) or on arrays (batch, :meth:`Budget.steps_summary`: prefix sums,
+a blocked exponential scan, then the increments' cumulative sum); the two agree to rounding.
+When the compiled kernel ``_budget.c`` is built, a :class:`Budget` keeps its running sums in one
+float64 buffer and runs the same Python-float formulas there (streaming and batch); the
+Python/numpy path is the fallback and the tests' reference.
 """
 
 from __future__ import annotations
@@ -56,9 +63,11 @@ VALID_RMS_DEG = 10.0
 _SPAN = 50.0               # largest decay exponent inside one block of the batch scan
 _SERIES_BETA = 0.1         # below: beta - 1 + e^-beta by its Taylor series
 _OFFDIAG = tuple((i, j) for i in range(3) for j in range(3) if i != j)
-# the kernel's state buffer (_budget.c): flags at 0..4, parameters, running sums, frozen offsets
-_STATE_SIZE = 122
-_STATE_OFFSETS = 92
+# the kernel's state buffer (_budget.c): flags at 0..4, parameters, the terms' running sums,
+# the total covariance (six entries) and the frozen traces of earlier settings (five)
+_STATE_SIZE = 84
+_STATE_SIGMA = 73
+_STATE_FROZEN = 79
 
 
 # -- small linear algebra on component lists (floats or arrays) -------------------------------
@@ -72,11 +81,7 @@ def rotation_components(w, x, y, z) -> list:
 
 
 def _gram(a: list, width: int = 3, weights: Optional[tuple] = None) -> list:
-    """Six entries of ``a D a^T`` for a 3 x width matrix ``a`` (D = diag(weights) or I)."""
-    if width == 6:                        # two 3x3 blocks side by side
-        left = [a[6 * k + m] for k in range(3) for m in range(3)]
-        right = [a[6 * k + 3 + m] for k in range(3) for m in range(3)]
-        return [x + y for x, y in zip(_gram(left), _gram(right))]
+    """Six entries of ``a D a^T`` for a 3x3 matrix ``a`` (D = diag(weights) or I)."""
     a0, a1, a2, a3, a4, a5, a6, a7, a8 = a
     if weights is not None:
         w0, w1, w2 = weights
@@ -122,11 +127,6 @@ def _series(beta):
     return s * beta
 
 
-def _steps_view(values: list) -> list:
-    """Cumulative sums of per-step increments (a list of arrays)."""
-    return [np.cumsum(v) for v in values]
-
-
 def _shift(start: list, after: list) -> list:
     """Return the states before each step: ``start``, then ``after[:-1]`` (as streaming)."""
     return [np.concatenate([[s], a[:-1]]) for s, a in zip(start, after)]
@@ -159,7 +159,13 @@ def _decay_scan(beta: np.ndarray, incs: list, start: list) -> list:
 
 # -- the terms ----------------------------------------------------------------------------
 class _Term:
-    """Interface: ``step`` (floats), ``steps`` (arrays; per-sample covariances), ``cov``."""
+    """
+    A term's running sums and its share of the covariance update of a step.
+
+    ``increments`` gives X, W and the trace increment from the sums before a step (floats or
+    arrays), ``advance`` the sums after a step (floats), ``prefix`` the sums before each of many
+    steps (arrays), ``trace`` the trace now.
+    """
 
     name = ''
     #: the running sums in the kernel's state: (attribute, index, length; 0 = a scalar)
@@ -187,17 +193,35 @@ class _Term:
         """Parameters whose change restarts this term."""
         raise NotImplementedError
 
-    def step(self, h: float, c: list, w: tuple) -> None:
-        """Advance by one step of h s (floats)."""
+    def sums(self) -> tuple:
+        """Return the running sums now, as passed to :meth:`increments`."""
+        return tuple(getattr(self, attr) for attr, _, _ in self.layout)
+
+    def increments(self, h, c: list, w: list, before: tuple) -> tuple:
+        """Return ``(X, W, trace increment or None)`` of a step from the sums ``before``."""
         raise NotImplementedError
 
-    def steps(self, h: np.ndarray, c: list, w: list) -> list:
-        """Advance by many steps; return the six covariance entries after each (arrays)."""
+    def advance(self, h: float, c: list, w: tuple) -> None:
+        """Advance the running sums by one step of h s (floats)."""
         raise NotImplementedError
 
-    def cov(self) -> list:
-        """Six entries of the covariance now."""
+    def prefix(self, h: np.ndarray, c: list, w: list) -> tuple:
+        """Return the sums before each step (arrays); set the sums to those after the last."""
         raise NotImplementedError
+
+    def trace(self) -> float:
+        """Return the trace of the term's covariance now (the sums' part, no frozen trace)."""
+        raise NotImplementedError
+
+    def traces(self, before: tuple, increments) -> np.ndarray:
+        """Return the traces after each of many steps (arrays) from the sums and increments."""
+        raise NotImplementedError
+
+
+def _advance_many(start: list, incs: list) -> tuple:
+    """Return the sums before and after each step (``start + cumsum(inc)``)."""
+    after = [s + np.cumsum(d) for s, d in zip(start, incs)]
+    return _shift(start, after), after
 
 
 class BiasTerm(_Term):
@@ -216,23 +240,39 @@ class BiasTerm(_Term):
     def key(self) -> tuple:
         return self.var
 
-    def step(self, h, c, w) -> None:
+    def increments(self, h, c, w, before) -> tuple:
+        a = before[0]
+        hv = [h * v for v in self.var]
+        x = [hv[k % 3] * a[k] for k in range(9)]
+        return x, [h * v for v in hv], None
+
+    def advance(self, h, c, w) -> None:
         self.a = [a + h * ci for a, ci in zip(self.a, c)]
 
-    def steps(self, h, c, w) -> list:
-        a = [a0 + np.cumsum(h * ci) for a0, ci in zip(self.a, c)]
-        self.a = [float(x[-1]) for x in a]
-        return _gram(a, 3, self.var)
+    def prefix(self, h, c, w) -> tuple:
+        before, after = _advance_many(self.a, [h * ci for ci in c])
+        self.a = [float(x[-1]) for x in after]
+        self._after = after
+        return (before,)
 
-    def cov(self) -> list:
-        return _gram(self.a, 3, self.var)
+    def _trace_of(self, a):
+        v0, v1, v2 = self.var
+        return (v0 * (a[0] * a[0] + a[3] * a[3] + a[6] * a[6])
+                + v1 * (a[1] * a[1] + a[4] * a[4] + a[7] * a[7])
+                + v2 * (a[2] * a[2] + a[5] * a[5] + a[8] * a[8]))
+
+    def trace(self) -> float:
+        return self._trace_of(self.a)
+
+    def traces(self, before, increments) -> np.ndarray:
+        return self._trace_of(self._after)
 
 
 class RandomWalkTerm(_Term):
-    """Bias random walk from zero: ``Sigma = q [t A A^T - A P^T - P A^T + Q]``."""
+    """Bias random walk from zero: ``Sigma = q int (C K^T + K C^T)``, ``K = int r C(r) dr``."""
 
     name = 'random_walk'
-    layout = (('t', 25, 0), ('a', 26, 9), ('p', 35, 9), ('qm', 44, 6))
+    layout = (('t', 25, 0), ('k', 26, 9), ('tr', 35, 0))
 
     def params(self) -> dict:
         return {8: self.q}
@@ -240,49 +280,48 @@ class RandomWalkTerm(_Term):
     def __init__(self, density: float) -> None:
         self.q = float(density) ** 2
         self.t = 0.0
-        self.a = [0.0] * 9
-        self.p = [0.0] * 9
-        self.qm = [0.0] * 6
+        self.k = [0.0] * 9
+        self.tr = 0.0
 
     def key(self) -> tuple:
         return (self.q,)
 
-    @staticmethod
-    def _increments(h, a, c) -> tuple:
-        h2, h3 = 0.5 * h * h, h * h * h / 3.0
-        dq = [h * x + h2 * y + h3 * z
-              for x, y, z in zip(_gram(a), _sym_product(a, c), _gram(c))]
-        return [h * x + h2 * y for x, y in zip(a, c)], dq
+    def increments(self, h, c, w, before) -> tuple:
+        t0, k = before[0], before[1]
+        q = self.q
+        g = h * h * (3.0 * t0 + h) / 6.0
+        qh, wq = q * h, 2.0 * q * g
+        x = [qh * ki for ki in k]
+        tr = q * (h * (2.0 * _dot9(c, k)) + 2.0 * g * _dot9(c, c))
+        return x, [wq, wq, wq], tr
 
-    def step(self, h, c, w) -> None:
-        dp, dq = self._increments(h, self.a, c)
-        self.p = [x + y for x, y in zip(self.p, dp)]
-        self.qm = [x + y for x, y in zip(self.qm, dq)]
-        self.a = [x + h * y for x, y in zip(self.a, c)]
+    def advance(self, h, c, w) -> None:
+        kk = h * (self.t + 0.5 * h)
+        self.k = [k + kk * ci for k, ci in zip(self.k, c)]
         self.t += h
 
-    def steps(self, h, c, w) -> list:
-        a_after = [a0 + np.cumsum(h * ci) for a0, ci in zip(self.a, c)]
-        dp, dq = self._increments(h, _shift(self.a, a_after), c)
-        p = [p0 + np.cumsum(x) for p0, x in zip(self.p, dp)]
-        qm = [q0 + np.cumsum(x) for q0, x in zip(self.qm, dq)]
-        t = self.t + np.cumsum(h)
-        self.a, self.p = [float(x[-1]) for x in a_after], [float(x[-1]) for x in p]
-        self.qm, self.t = [float(x[-1]) for x in qm], float(t[-1])
-        return self._cov(t, a_after, p, qm)
+    def prefix(self, h, c, w) -> tuple:
+        t_after = self.t + np.cumsum(h)
+        t_before = np.concatenate([[self.t], t_after[:-1]])
+        kk = h * (t_before + 0.5 * h)
+        k_before, k_after = _advance_many(self.k, [kk * ci for ci in c])
+        self.t, self.k = float(t_after[-1]), [float(x[-1]) for x in k_after]
+        return t_before, k_before
 
-    def _cov(self, t, a, p, qm) -> list:
-        return [self.q * (t * x - y + z) for x, y, z in zip(_gram(a), _sym_product(a, p), qm)]
+    def trace(self) -> float:
+        return self.tr
 
-    def cov(self) -> list:
-        return self._cov(self.t, self.a, self.p, self.qm)
+    def traces(self, before, increments) -> np.ndarray:
+        out = self.tr + np.cumsum(increments)
+        self.tr = float(out[-1])
+        return out
 
 
 class GaussMarkovTerm(_Term):
     """First-order Gauss-Markov bias (stationary): ``Sigma = s^2 S``, step-exact decay."""
 
     name = 'bias_instability'
-    layout = (('hm', 50, 9), ('s', 59, 6))
+    layout = (('hm', 36, 9), ('tr', 45, 0))
 
     def params(self) -> dict:
         return {9: self.var, 10: self.tau}
@@ -291,7 +330,7 @@ class GaussMarkovTerm(_Term):
         self.var = float(stddev) ** 2
         self.tau = float(correlation_time)
         self.hm = [0.0] * 9
-        self.s = [0.0] * 6
+        self.tr = 0.0
 
     def key(self) -> tuple:
         return (self.var, self.tau)
@@ -313,30 +352,40 @@ class GaussMarkovTerm(_Term):
             decay, grow = np.exp(-beta), -self.tau * np.expm1(-beta)
         return beta, decay, grow, 2.0 * self.tau * self.tau * _beta_minus_one_plus_exp(beta)
 
-    def step(self, h, c, w) -> None:
-        _, decay, grow, quad = self._weights(h)
-        self.s = [s + grow * x + quad * y
-                  for s, x, y in zip(self.s, _sym_product(c, self.hm), _gram(c))]
+    def increments(self, h, c, w, before) -> tuple:
+        hm = before[0]
+        _, _, grow, quad = self._weights(h)
+        v = self.var
+        vg, vq = v * grow, v * quad
+        x = [vg * x for x in hm]
+        tr = v * (grow * (2.0 * _dot9(c, hm)) + quad * _dot9(c, c))
+        return x, [vq, vq, vq], tr
+
+    def advance(self, h, c, w) -> None:
+        _, decay, grow, _ = self._weights(h)
         self.hm = [decay * x + grow * y for x, y in zip(self.hm, c)]
 
-    def steps(self, h, c, w) -> list:
-        beta, _, grow, quad = self._weights(h)
+    def prefix(self, h, c, w) -> tuple:
+        beta, _, grow, _ = self._weights(h)
         h_after = _decay_scan(beta, [grow * ci for ci in c], self.hm)
-        cross = _sym_product(c, _shift(self.hm, h_after))
-        ds = [grow * x + quad * y for x, y in zip(cross, _gram(c))]
-        s = [s0 + np.cumsum(x) for s0, x in zip(self.s, ds)]
-        self.hm, self.s = [float(x[-1]) for x in h_after], [float(x[-1]) for x in s]
-        return [self.var * x for x in s]
+        before = _shift(self.hm, h_after)
+        self.hm = [float(x[-1]) for x in h_after]
+        return (before,)
 
-    def cov(self) -> list:
-        return [self.var * x for x in self.s]
+    def trace(self) -> float:
+        return self.tr
+
+    def traces(self, before, increments) -> np.ndarray:
+        out = self.tr + np.cumsum(increments)
+        self.tr = float(out[-1])
+        return out
 
 
 class ScaleFactorTerm(_Term):
     """Per-axis scale-factor errors: ``Sigma = ss^2 Gd Gd^T``, ``Gd = int C diag(w) ds``."""
 
     name = 'scale_factor'
-    layout = (('g', 65, 9),)
+    layout = (('g', 46, 9),)
 
     def params(self) -> dict:
         return {11: self.var}
@@ -348,23 +397,39 @@ class ScaleFactorTerm(_Term):
     def key(self) -> tuple:
         return (self.var,)
 
-    def step(self, h, c, w) -> None:
-        self.g = [g + h * c[k] * w[k % 3] for k, g in enumerate(self.g)]
+    def increments(self, h, c, w, before) -> tuple:
+        g = before[0]
+        vh = self.var * h
+        vw = [vh * wj for wj in w]
+        x = [vw[k % 3] * g[k] for k in range(9)]
+        return x, [vw[j] * (h * w[j]) for j in range(3)], None
 
-    def steps(self, h, c, w) -> list:
-        g = [g0 + np.cumsum(h * c[k] * w[k % 3]) for k, g0 in enumerate(self.g)]
-        self.g = [float(x[-1]) for x in g]
-        return [self.var * x for x in _gram(g)]
+    @staticmethod
+    def _deltas(h, c, w) -> list:
+        hw = [h * wj for wj in w]
+        return [c[k] * hw[k % 3] for k in range(9)]
 
-    def cov(self) -> list:
-        return [self.var * x for x in _gram(self.g)]
+    def advance(self, h, c, w) -> None:
+        self.g = [g + d for g, d in zip(self.g, self._deltas(h, c, w))]
+
+    def prefix(self, h, c, w) -> tuple:
+        before, after = _advance_many(self.g, self._deltas(h, c, w))
+        self.g = [float(x[-1]) for x in after]
+        self._after = after
+        return (before,)
+
+    def trace(self) -> float:
+        return self.var * _dot9(self.g, self.g)
+
+    def traces(self, before, increments) -> np.ndarray:
+        return self.var * _dot9(self._after, self._after)
 
 
 class MisalignmentTerm(_Term):
     """Cross-axis terms: ``Sigma = sm^2 sum_{i!=j} g_ij g_ij^T``, ``g_ij = int C[:, i] w_j``."""
 
     name = 'misalignment'
-    layout = (('g', 74, 18),)
+    layout = (('g', 55, 18),)
 
     def params(self) -> dict:
         return {12: self.var}
@@ -376,20 +441,49 @@ class MisalignmentTerm(_Term):
     def key(self) -> tuple:
         return (self.var,)
 
+    def increments(self, h, c, w, before) -> tuple:
+        g = before[0]
+        vh = self.var * h
+        vw = [vh * wj for wj in w]
+        x = [0.0] * 9
+        for k in range(3):
+            for m, (i, j) in enumerate(_OFFDIAG):
+                x[3 * k + i] = x[3 * k + i] + vw[j] * g[6 * k + m]
+        w2 = [wj * wj for wj in w]
+        wd = [vh * (h * (w2[1] + w2[2])), vh * (h * (w2[0] + w2[2])),
+              vh * (h * (w2[0] + w2[1]))]
+        return x, wd, None
+
     @staticmethod
-    def _increments(h, c, w) -> list:
-        return [h * c[3 * k + i] * w[j] for k in range(3) for i, j in _OFFDIAG]
+    def _deltas(h, c, w) -> list:
+        hw = [h * wj for wj in w]
+        return [c[3 * k + i] * hw[j] for k in range(3) for i, j in _OFFDIAG]
 
-    def step(self, h, c, w) -> None:
-        self.g = [g + d for g, d in zip(self.g, self._increments(h, c, w))]
+    def advance(self, h, c, w) -> None:
+        self.g = [g + d for g, d in zip(self.g, self._deltas(h, c, w))]
 
-    def steps(self, h, c, w) -> list:
-        g = [g0 + np.cumsum(d) for g0, d in zip(self.g, self._increments(h, c, w))]
-        self.g = [float(x[-1]) for x in g]
-        return [self.var * x for x in _gram(g, 6)]
+    def prefix(self, h, c, w) -> tuple:
+        before, after = _advance_many(self.g, self._deltas(h, c, w))
+        self.g = [float(x[-1]) for x in after]
+        self._after = after
+        return (before,)
 
-    def cov(self) -> list:
-        return [self.var * x for x in _gram(self.g, 6)]
+    def trace(self) -> float:
+        return self.var * _dot18(self.g)
+
+    def traces(self, before, increments) -> np.ndarray:
+        return self.var * _dot18(self._after)
+
+
+def _dot9(a: list, b: list):
+    """Frobenius product of two 3x3 component lists."""
+    return (a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3] + a[4] * b[4]
+            + a[5] * b[5] + a[6] * b[6] + a[7] * b[7] + a[8] * b[8])
+
+
+def _dot18(g: list):
+    """Squared norm of 18 components."""
+    return _dot9(g[:9], g[:9]) + _dot9(g[9:], g[9:])
 
 
 # -- the budget ---------------------------------------------------------------------------
@@ -447,44 +541,49 @@ _ZERO6 = (0.0,) * 6
 
 class Budget:
     """
-    The budget's terms along the integrated attitude, with frozen offsets of earlier settings.
+    The budget's terms along the integrated attitude: their total covariance and their traces.
 
-    :meth:`reconfigure` applies new parameters: a term whose parameters changed freezes its
-    covariance so far as an offset and restarts from zero (as at a reset: the new bias, random
-    walk from 0, a fresh stationary Gauss-Markov process); the covariance across the change is
-    not modelled (an approximation, like the noise segments). Unchanged terms continue.
+    :meth:`reconfigure` applies new parameters: a term whose parameters changed keeps its
+    covariance so far (in the total; its trace is frozen) and restarts from zero (as at a
+    reset: the new bias, random walk from 0, a fresh stationary Gauss-Markov process); the
+    covariance across the change is not modelled (an approximation, like the noise segments).
+    Unchanged terms continue.
     """
 
     def __init__(self, config: BudgetConfig = BudgetConfig()) -> None:
         self.config = config
         self.terms = config.build_terms()
-        self.offset = {name: _ZERO6 for name in TERMS[1:]}
+        self.sigma = list(_ZERO6)                # the total covariance, six entries
+        self.frozen = dict.fromkeys(TERMS[1:], 0.0)     # traces of earlier settings
         self._last_rotation = None           # (q, C(q)) of the last step's end (streaming)
         self._kernel = _ckernel                  # fixed for the object's life
         self._state = np.zeros(_STATE_SIZE) if self._kernel is not None else None
         self._save()
 
     def _save(self) -> None:
-        """Write terms and offsets into the kernel's state (the kernel runs from there)."""
+        """Write terms, total and frozen traces into the kernel's state (it runs from there)."""
         if self._state is None:
             return
         self._state[:] = 0.0
         for term in self.terms.values():
             term.save(self._state)
-        for k, name in enumerate(TERMS[1:]):
-            at = _STATE_OFFSETS + 6 * k
-            self._state[at:at + 6] = self.offset[name]
+        self._state[_STATE_SIGMA:_STATE_SIGMA + 6] = self.sigma
+        self._state[_STATE_FROZEN:_STATE_FROZEN + 5] = [self.frozen[n] for n in TERMS[1:]]
 
     def _load(self) -> None:
-        """Bring the terms' running sums back from the kernel's state."""
+        """Bring the running sums and the total back from the kernel's state."""
         if self._state is not None:
             for term in self.terms.values():
                 term.load(self._state)
+            self.sigma = self._state[_STATE_SIGMA:_STATE_SIGMA + 6].tolist()
 
     @property
     def engaged(self) -> bool:
-        """Whether the budget contributes (a term on, or the frozen part of one)."""
-        return bool(self.terms) or any(any(v) for v in self.offset.values())
+        """Whether the budget contributes (a term on, or what earlier settings left)."""
+        if self.terms:
+            return True
+        sigma = self.sigma if self._state is None else self._state[_STATE_SIGMA:_STATE_FROZEN]
+        return any(sigma) or any(self.frozen.values())
 
     def reconfigure(self, config: BudgetConfig) -> None:
         """Apply new parameters (see the class docstring)."""
@@ -495,7 +594,7 @@ class Budget:
             if old is not None and new is not None and old.key() == new.key():
                 fresh[name] = old
             elif old is not None:
-                self.offset[name] = tuple(x + y for x, y in zip(self.offset[name], old.cov()))
+                self.frozen[name] += old.trace()
         self.terms = fresh
         self.config = config
         self._save()
@@ -513,90 +612,75 @@ class Budget:
         c1 = rotation_components(*q_after)
         self._last_rotation = (q_after, c1)
         c = [0.5 * (a + b) for a, b in zip(c0, c1)]
+        x, wd = [0.0] * 9, [0.0] * 3
         for term in self.terms.values():
-            term.step(h, c, w)
-
-    def steps(self, h: np.ndarray, q_before: np.ndarray, q_after: np.ndarray,
-              w: np.ndarray) -> dict:
-        """Advance over arrays of steps, attitudes before and after, rates; covariances by term."""
-        if not self.terms:
-            return {}
-        self._load()
-        try:
-            return self._steps_numpy(h, q_before, q_after, w)
-        finally:
-            self._save()
-
-    def _steps_numpy(self, h, q_before, q_after, w) -> dict:
-        c0 = rotation_components(*q_before.T)
-        c1 = rotation_components(*q_after.T)
-        c = [0.5 * (a + b) for a, b in zip(c0, c1)]
-        wl = [w[:, 0], w[:, 1], w[:, 2]]
-        out = {}
-        for name, term in self.terms.items():
-            off = self.offset[name]
-            out[name] = [o + x for o, x in zip(off, term.steps(h, c, wl))]
-        return out
+            dx, dw, dtr = term.increments(h, c, w, term.sums())
+            x = [a + b for a, b in zip(x, dx)]
+            wd = [a + b for a, b in zip(wd, dw)]
+            if dtr is not None:
+                term.tr += dtr
+            term.advance(h, c, w)
+        cross, weighted = _sym_product(c, x), _gram(c, 3, wd)
+        self.sigma = [s + (p + r) for s, p, r in zip(self.sigma, cross, weighted)]
 
     def steps_summary(self, h: np.ndarray, q_first: tuple, att: np.ndarray,
                       w: np.ndarray) -> tuple:
         """
-        Advance over n steps; return each term's trace ``(n, 5)`` and the total ``(n, 6)``.
+        Advance over n steps; return the total ``(n, 6)`` and a function giving the traces.
 
         ``q_first`` is the attitude before the first step, ``att`` ``(n, 4)`` the attitudes
-        after each, ``w`` ``(n, 3)`` the steps' mean rates. Traces are in the order of
-        ``TERMS[1:]`` (0 for a term not engaged); frozen offsets are included.
+        after each, ``w`` ``(n, 3)`` the steps' mean rates. The function returns each term's
+        trace after each step ``(n, 5)``, in the order of ``TERMS[1:]`` (0 for a term not
+        engaged), frozen traces included; the compiled path computes them only when it is
+        called, by running the steps again from the state before them.
         """
         n = len(h)
-        if self._state is not None and self.terms:
-            traces, total = np.empty((n, len(TERMS) - 1)), np.empty((n, 6))
-            self._kernel.batch(self._state, np.ascontiguousarray(h, dtype=float),
-                               np.asarray(q_first, dtype=float), np.ascontiguousarray(att),
-                               np.ascontiguousarray(w, dtype=float), traces, total)
-            return traces, total
-        q_before = np.vstack([q_first, att[:-1]])
-        covs = dict(self.steps(h, q_before, att, w))
-        for name, off in self.covariances().items():
-            if name not in covs:                       # frozen only: constant over the steps
-                covs[name] = [np.full(n, x) for x in off]
-        zero = np.zeros(n)
-        traces = np.column_stack([trace6(covs[name]) if name in covs else zero
-                                  for name in TERMS[1:]])
-        total = np.column_stack(sum6(covs.values())) if covs else np.zeros((n, 6))
-        return traces, total
+        if not self.terms:
+            frozen = [self.frozen[name] for name in TERMS[1:]]
+            return np.tile(self.sigma, (n, 1)), lambda: np.tile(frozen, (n, 1))
+        if self._state is None:
+            traces, total = self._steps_numpy(h, np.vstack([q_first, att[:-1]]), att, w)
+            return total, lambda: traces
+        args = (np.ascontiguousarray(h, dtype=float), np.array(q_first, dtype=float),
+                np.ascontiguousarray(att), np.array(w, dtype=float, order='C'))
+        start = self._state.copy()
+        total = np.empty((n, 6))
+        self._kernel.batch(self._state, *args, total, None)
+
+        def traces() -> np.ndarray:
+            out = np.empty((n, len(TERMS) - 1))
+            self._kernel.batch(start.copy(), *args, np.empty((n, 6)), out)
+            return out
+        return total, traces
+
+    def _steps_numpy(self, h, q_before, q_after, w) -> tuple:
+        c0 = rotation_components(*q_before.T)
+        c1 = rotation_components(*q_after.T)
+        c = [0.5 * (a + b) for a, b in zip(c0, c1)]
+        wl = [w[:, 0], w[:, 1], w[:, 2]]
+        x, wd = [0.0] * 9, [0.0] * 3
+        n = len(h)
+        columns = {name: np.full(n, value) for name, value in self.frozen.items()}
+        for name, term in self.terms.items():
+            before = term.prefix(h, c, wl)
+            dx, dw, dtr = term.increments(h, c, wl, before)
+            x = [a + b for a, b in zip(x, dx)]
+            wd = [a + b for a, b in zip(wd, dw)]
+            columns[name] = self.frozen[name] + term.traces(before, dtr)
+        inc = [p + r for p, r in zip(_sym_product(c, x), _gram(c, 3, wd))]
+        total = [s + np.cumsum(d) for s, d in zip(self.sigma, inc)]
+        self.sigma = [float(t[-1]) for t in total]
+        return np.column_stack([columns[name] for name in TERMS[1:]]), np.column_stack(total)
 
     def summary(self) -> tuple:
-        """Each term's trace now (order of ``TERMS[1:]``, offsets included), and the total."""
+        """Each term's trace now (order of ``TERMS[1:]``, frozen traces included), the total."""
         if self._state is not None:
             values = self._kernel.summary(self._state)
             return values[:5], values[5:]
-        covs = self.covariances()
-        traces = tuple(trace6(covs[name]) if name in covs else 0.0 for name in TERMS[1:])
-        return traces, tuple(sum6(covs.values())) if covs else _ZERO6
-
-    def covariances(self) -> dict:
-        """Six covariance entries of every engaged term now (offsets included)."""
-        self._load()
-        out = {}
-        for name in TERMS[1:]:
-            off = self.offset[name]
-            term = self.terms.get(name)
-            if term is not None:
-                out[name] = [o + x for o, x in zip(off, term.cov())]
-            elif any(off):
-                out[name] = list(off)
-        return out
-
-
-def trace6(c: list):
-    """Trace of a symmetric matrix given by its six entries."""
-    return c[0] + c[3] + c[5]
-
-
-def sum6(parts) -> list:
-    """Entry-wise sum of six-entry matrices."""
-    parts = list(parts)
-    return [sum(p[k] for p in parts) for k in range(6)]
+        on = self.terms
+        traces = tuple(self.frozen[name] + (on[name].trace() if name in on else 0.0)
+                       for name in TERMS[1:])
+        return traces, tuple(self.sigma)
 
 
 def full_from6(c: list) -> list:

@@ -798,9 +798,9 @@ class AttitudeEstimator:
         """Add the budget to the span's outputs: phi2, validity, bound, covariance, shares."""
         if budget_sums is None:                        # frozen terms only: constant
             traces1, total1 = self._budget.summary()
-            budget_sums = (np.tile(traces1, (len(st), 1)), np.tile(total1, (len(st), 1)))
-        traces, b6 = budget_sums
-        extra = traces.sum(axis=1)
+            budget_sums = (np.tile(total1, (len(st), 1)), lambda: np.tile(traces1, (len(st), 1)))
+        b6, traces = budget_sums
+        extra = b6[:, 0] + b6[:, 3] + b6[:, 5]
         total_phi2 = phi2 + extra
         valid = valid & (np.sqrt(np.maximum(extra, 0.0)) * RAD_TO_DEG <= VALID_RMS_DEG)
         probability = self.config.bound_probability
@@ -823,7 +823,7 @@ class AttitudeEstimator:
             return np.minimum(math.pi, gchi.bound_from_cov_rows(probability, total))
 
         def shares() -> np.ndarray:
-            return np.column_stack([phi2, traces])
+            return np.column_stack([phi2, traces()])
         return (m2, m4, total_phi2, bound, valid, covariance, shares)
 
     # -- predictions -------------------------------------------------------------------
@@ -888,7 +888,7 @@ class AttitudeEstimator:
                               bound, law, bool(valid), reason, tuple(cov),
                               (mom.phi2,) + (0.0,) * (len(TERMS) - 1))
         traces, (b0, b1, b2, b3, b4, b5) = self._budget.summary()
-        extra = traces[0] + traces[1] + traces[2] + traces[3] + traces[4]
+        extra = b0 + b3 + b5
         total6 = (cov[0] + b0, cov[1] + b1, cov[2] + b2, cov[4] + b3, cov[5] + b4, cov[8] + b5)
         rms = math.sqrt(max(extra, 0.0)) * RAD_TO_DEG
         if valid and rms > VALID_RMS_DEG:
