@@ -215,10 +215,15 @@ def count_work(fn, inputs: tuple) -> dict:
     rotate, quantile = estimator_module._rotate, estimator_module.psi_quantile_array
     gchi = estimator_module.gchi
     budget_bound = gchi.bound_from_cov_rows          # the budget's generalised-chi law
+    budget_bound_iso = gchi.bound_iso_rows           # the same, white part isotropic
 
     def counting_budget_bound(p, cov):
         counts['bound_evaluations'] += len(cov)
         return budget_bound(p, cov)
+
+    def counting_budget_bound_iso(p, b6, offset, iso):
+        counts['bound_evaluations'] += len(b6)
+        return budget_bound_iso(p, b6, offset, iso)
 
     def counting_rotate(q, x, y, z):
         counts['rotations'] += int(np.size(x))
@@ -230,11 +235,12 @@ def count_work(fn, inputs: tuple) -> dict:
     estimator_module._rotate = counting_rotate
     estimator_module.psi_quantile_array = counting_quantile
     gchi.bound_from_cov_rows = counting_budget_bound
+    gchi.bound_iso_rows = counting_budget_bound_iso
     try:
         counts['samples'] = fn(inputs)
     finally:
         estimator_module._rotate, estimator_module.psi_quantile_array = rotate, quantile
-        gchi.bound_from_cov_rows = budget_bound
+        gchi.bound_from_cov_rows, gchi.bound_iso_rows = budget_bound, budget_bound_iso
     return counts
 
 

@@ -151,8 +151,9 @@ static void step_c(double *s, double h, const double *c0, const double *c1, cons
     if (s[P_ON]) {                                           /* BiasTerm */
         double *a = s + S_BIAS_A;
         double hv[3] = {h * s[P_VB], h * s[P_VB + 1], h * s[P_VB + 2]};
-        for (int k = 0; k < 9; k++)
-            x[k] = x[k] + hv[k % 3] * a[k];
+        for (int i = 0; i < 9; i += 3)
+            for (int j = 0; j < 3; j++)
+                x[i + j] = x[i + j] + hv[j] * a[i + j];
         for (int j = 0; j < 3; j++)
             wd[j] = wd[j] + h * hv[j];
         for (int k = 0; k < 9; k++)
@@ -189,12 +190,14 @@ static void step_c(double *s, double h, const double *c0, const double *c1, cons
         double *g = s + S_SF_G, vh = s[P_VSF] * h;
         double vw[3] = {vh * w[0], vh * w[1], vh * w[2]};
         double hw[3] = {h * w[0], h * w[1], h * w[2]};
-        for (int k = 0; k < 9; k++)
-            x[k] = x[k] + vw[k % 3] * g[k];
+        for (int i = 0; i < 9; i += 3)
+            for (int j = 0; j < 3; j++)
+                x[i + j] = x[i + j] + vw[j] * g[i + j];
         for (int j = 0; j < 3; j++)
             wd[j] = wd[j] + vw[j] * (h * w[j]);
-        for (int k = 0; k < 9; k++)
-            g[k] = g[k] + c[k] * hw[k % 3];
+        for (int i = 0; i < 9; i += 3)
+            for (int j = 0; j < 3; j++)
+                g[i + j] = g[i + j] + c[i + j] * hw[j];
     }
     if (s[P_ON + 4]) {                                       /* MisalignmentTerm */
         double *g = s + S_MIS_G, vh = s[P_VMIS] * h;
@@ -316,6 +319,96 @@ static PyObject *py_bound(PyObject *self, PyObject *args)
         out[k] = bound_one(table, points, cov + 6 * k);
     Py_END_ALLOW_THREADS
     for (int i = 0; i < 3; i++)
+        PyBuffer_Release(&b[i]);
+    Py_RETURN_NONE;
+}
+
+/* the white part of the rate-white model: offset (row-major 9) + iso I, then + the budget */
+static const double EYE9[9] = {1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0};
+static const int FULL_FROM6[9] = {0, 1, 2, 1, 3, 4, 2, 4, 5};
+static const int SIX_OF9[6] = {0, 1, 2, 4, 5, 8};
+
+/* Parse (b6 (n, 6), offset (9,), iso (n,), out (n, width)) and check their sizes. */
+static int parse_iso(PyObject *args, const char *format, Py_buffer *b, int count, int width,
+                     Py_ssize_t *n)
+{
+    int ok;
+    if (count == 5)
+        ok = PyArg_ParseTuple(args, format, &b[0], &b[1], &b[2], &b[3], &b[4]);
+    else
+        ok = PyArg_ParseTuple(args, format, &b[0], &b[1], &b[2], &b[3]);
+    if (!ok)
+        return 0;
+    Py_buffer *rows = b + count - 4;
+    *n = rows[2].len / (Py_ssize_t)sizeof(double);
+    if (rows[0].len != *n * (Py_ssize_t)(6 * sizeof(double))
+            || rows[1].len != (Py_ssize_t)(9 * sizeof(double))
+            || rows[3].len != *n * (Py_ssize_t)(width * sizeof(double))) {
+        for (int i = 0; i < count; i++)
+            PyBuffer_Release(&b[i]);
+        PyErr_SetString(PyExc_ValueError, "budget kernel: array sizes do not match");
+        return 0;
+    }
+    return 1;
+}
+
+PyDoc_STRVAR(cov9_iso_doc,
+"cov9_iso(b6, offset, iso, out)\n\n"
+"Row-major covariances (offset + iso I) + b6 of each row: b6 float64 (n, 6) the budget's six\n"
+"entries, offset float64 (9,) row-major, iso float64 (n,), out float64 (n, 9).");
+
+static PyObject *py_cov9_iso(PyObject *self, PyObject *args)
+{
+    Py_buffer b[4];
+    Py_ssize_t n;
+    (void)self;
+    if (!parse_iso(args, "y*y*y*w*", b, 4, 9, &n))
+        return NULL;
+    Py_BEGIN_ALLOW_THREADS
+    const double *b6 = (const double *)b[0].buf, *off = (const double *)b[1].buf;
+    const double *iso = (const double *)b[2].buf;
+    double *out = (double *)b[3].buf;
+    for (Py_ssize_t k = 0; k < n; k++)
+        for (int m = 0; m < 9; m++)
+            out[9 * k + m] = (off[m] + iso[k] * EYE9[m]) + b6[6 * k + FULL_FROM6[m]];
+    Py_END_ALLOW_THREADS
+    for (int i = 0; i < 4; i++)
+        PyBuffer_Release(&b[i]);
+    Py_RETURN_NONE;
+}
+
+PyDoc_STRVAR(bound_iso_doc,
+"bound_iso(table, b6, offset, iso, out)\n\n"
+"bound() of the covariances cov9_iso would give, at most pi: table as for bound(), out (n,).");
+
+static PyObject *py_bound_iso(PyObject *self, PyObject *args)
+{
+    Py_buffer b[5];
+    Py_ssize_t n;
+    (void)self;
+    if (!parse_iso(args, "y*y*y*y*w*", b, 5, 1, &n))
+        return NULL;
+    Py_ssize_t cells = b[0].len / (Py_ssize_t)sizeof(double);
+    int points = (int)(sqrt((double)cells) + 0.5);
+    if (points < 2 || (Py_ssize_t)points * points != cells) {
+        for (int i = 0; i < 5; i++)
+            PyBuffer_Release(&b[i]);
+        PyErr_SetString(PyExc_ValueError, "budget kernel: array sizes do not match");
+        return NULL;
+    }
+    Py_BEGIN_ALLOW_THREADS
+    const double *table = (const double *)b[0].buf, *b6 = (const double *)b[1].buf;
+    const double *off = (const double *)b[2].buf, *iso = (const double *)b[3].buf;
+    double *out = (double *)b[4].buf;
+    for (Py_ssize_t k = 0; k < n; k++) {
+        double cv[6];
+        for (int m = 0; m < 6; m++)
+            cv[m] = (off[SIX_OF9[m]] + iso[k] * EYE9[SIX_OF9[m]]) + b6[6 * k + m];
+        double v = bound_one(table, points, cv);
+        out[k] = v > M_PI ? M_PI : v;                        /* NaN stays NaN */
+    }
+    Py_END_ALLOW_THREADS
+    for (int i = 0; i < 5; i++)
         PyBuffer_Release(&b[i]);
     Py_RETURN_NONE;
 }
@@ -480,6 +573,8 @@ static PyMethodDef methods[] = {
     {"summary", py_summary, METH_O, summary_doc},
     {"batch", py_batch, METH_VARARGS, batch_doc},
     {"bound", py_bound, METH_VARARGS, bound_doc},
+    {"bound_iso", py_bound_iso, METH_VARARGS, bound_iso_doc},
+    {"cov9_iso", py_cov9_iso, METH_VARARGS, cov9_iso_doc},
     {NULL, NULL, 0, NULL},
 };
 

@@ -49,6 +49,7 @@ from typing import Optional
 
 import numpy as np
 
+from . import parallel
 from .errors import ParameterError
 
 try:       # the compiled accumulators (_budget.c, built by setup.py): the same steps in C
@@ -681,6 +682,24 @@ class Budget:
         traces = tuple(self.frozen[name] + (on[name].trace() if name in on else 0.0)
                        for name in TERMS[1:])
         return traces, tuple(self.sigma)
+
+
+_EYE9 = np.eye(3).reshape(1, 9)
+_FULL_FROM6 = np.array([0, 1, 2, 1, 3, 4, 2, 4, 5])     # six symmetric entries -> row-major 9
+
+
+def covariance_rows(b6: np.ndarray, offset: np.ndarray, iso: np.ndarray) -> np.ndarray:
+    """Row-major ``(offset + iso I) + b6`` of each row ``(n, 9)`` (compiled if built)."""
+    offset = np.ascontiguousarray(offset, dtype=float).reshape(9)
+    if _ckernel is None:
+        return (offset.reshape(1, 9) + iso[:, None] * _EYE9) + b6[:, _FULL_FROM6]
+    out = np.empty((len(b6), 9))
+    b6, iso = np.ascontiguousarray(b6, dtype=float), np.ascontiguousarray(iso, dtype=float)
+
+    def rows(a: int, b: int) -> None:
+        _ckernel.cov9_iso(b6[a:b], offset, iso[a:b], out[a:b])
+    parallel.run_halves(rows, len(out))
+    return out
 
 
 def full_from6(c: list) -> list:

@@ -49,9 +49,10 @@ from typing import NamedTuple, Optional
 
 import numpy as np
 
-from . import gchi
+from . import gchi, parallel
 from .bias_at_rest import BiasAtRest, BiasEstimate
-from .budget import Budget, BudgetConfig, full_from6, TERMS, VALID_RMS_DEG
+from .budget import (Budget, BudgetConfig, covariance_rows, full_from6, TERMS,
+                     VALID_RMS_DEG)
 from .conventions import NS_PER_S, RAD_TO_DEG
 from .errors import ParameterError
 from .integrator import AttitudeIntegrator, RateSemantics
@@ -228,6 +229,7 @@ class _Segment:
 _NO_BIAS = (0.0, 0.0, 0.0)
 _TENSOR_INDEX = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
 _EYE9 = np.eye(3).reshape(1, 9)
+_PIPELINE_CHUNK = 16384          # samples per hand-off between the integrator and the budget
 _FULL_FROM6 = np.array([0, 1, 2, 1, 3, 4, 2, 4, 5])     # six symmetric entries -> row-major 9
 _SIX_OF9 = np.array([0, 1, 2, 4, 5, 8])                 # row-major 9 -> the six entries
 _ZERO33 = np.zeros((3, 3))
@@ -689,13 +691,14 @@ class AttitudeEstimator:
         else:
             st, w = st_all[idx], rates[a:b][idx]
         q_first = self.integrator.attitude
-        att = self.integrator.update_many(st, w)
         seg = self._segment
         budget_sums = None
         if self._model.uses_motion or self._budget.terms:
             dt = np.diff(st, prepend=self._last_ns) / NS_PER_S
         if self._budget.terms:
-            budget_sums = self._budget.steps_summary(dt, q_first, att, self._mean_rates(w))
+            att, budget_sums = self._integrate_with_budget(st, w, dt, q_first)
+        else:
+            att = self.integrator.update_many(st, w)
         if self._model.uses_motion:
             q_before = np.vstack([q_first, att[:-1]])
             cum_i2, cum_rot, cum_tensor = self._accumulate_many(seg, q_before, w, dt)
@@ -712,6 +715,36 @@ class AttitudeEstimator:
             st, n_before, cum_i2, cum_rot, cum_tensor, budget_sums)
         return BatchResult(a + idx, st, att, m2, m4, phi2, valid, [bound], [covariance],
                            [shares])
+
+    def _integrate_with_budget(self, st: np.ndarray, w: np.ndarray, dt: np.ndarray,
+                               q_first: tuple) -> tuple:
+        """
+        Integrate a span and run the budget over it: the attitudes, ``(total, traces)``.
+
+        With a second thread (:mod:`.parallel`) in chunks: the budget of one chunk runs there
+        while this thread integrates the next (the same steps in the same order as in one go).
+        """
+        rates = self._mean_rates(w)
+        pool = parallel.worker() if len(st) >= 2 * _PIPELINE_CHUNK else None
+        if pool is None:
+            att = self.integrator.update_many(st, w)
+            return att, self._budget.steps_summary(dt, q_first, att, rates)
+        att = np.empty((len(st), 4))
+        jobs, before = [], q_first
+        try:
+            for a in range(0, len(st), _PIPELINE_CHUNK):
+                b = min(len(st), a + _PIPELINE_CHUNK)
+                att[a:b] = self.integrator.update_many(st[a:b], w[a:b])
+                jobs.append(pool.submit(self._budget.steps_summary, dt[a:b], before, att[a:b],
+                                        rates[a:b]))
+                before = att[b - 1]
+        finally:
+            parts = [job.result() for job in jobs]        # all finished before we go on
+        total = np.vstack([p[0] for p in parts])
+
+        def traces() -> np.ndarray:
+            return np.vstack([p[1]() for p in parts])
+        return att, (total, traces)
 
     def _mean_rates(self, w: np.ndarray) -> np.ndarray:
         """Vectorised :meth:`_mean_rate` for the samples of a span."""
@@ -778,6 +811,7 @@ class AttitudeEstimator:
             def bound() -> np.ndarray:
                 return psi_quantile_array(probability, phi2, kt)
         offset = self._offset_cov.copy()
+        white_iso = None
         if model.uses_motion:
             shape = model.covariance_shape(motion)
 
@@ -786,16 +820,24 @@ class AttitudeEstimator:
                 scale = np.where(trace > 0, seg.phi2 / np.where(trace > 0, trace, 1.0), 0.0)
                 return (offset + shape * scale[:, None, None]).reshape(-1, 9)
         else:                                 # isotropic: phi2 / 3 on the diagonal
+            white_iso = (offset, seg.phi2 / 3.0)
+
             def covariance() -> np.ndarray:
-                return offset.reshape(1, 9) + (seg.phi2 / 3.0)[:, None] * _EYE9
+                return offset.reshape(1, 9) + white_iso[1][:, None] * _EYE9
         if not self._budget.engaged:
             def shares() -> np.ndarray:
                 return np.column_stack([phi2] + [np.zeros(len(st))] * (len(TERMS) - 1))
             return (m2, m4, phi2, bound, valid, covariance, shares)
-        return self._with_budget(st, m2, m4, phi2, valid, covariance, budget_sums)
+        return self._with_budget(st, m2, m4, phi2, valid, (covariance, white_iso), budget_sums)
 
-    def _with_budget(self, st, m2, m4, phi2, valid, white_covariance, budget_sums) -> tuple:
-        """Add the budget to the span's outputs: phi2, validity, bound, covariance, shares."""
+    def _with_budget(self, st, m2, m4, phi2, valid, white: tuple, budget_sums) -> tuple:
+        """
+        Add the budget to the span's outputs: phi2, validity, bound, covariance, shares.
+
+        ``white`` is the noise model's covariance builder and, when that part is isotropic,
+        ``(offset, iso)`` (else None): then bound and covariance take one compiled pass.
+        """
+        white_covariance, white_iso = white
         if budget_sums is None:                        # frozen terms only: constant
             traces1, total1 = self._budget.summary()
             budget_sums = (np.tile(total1, (len(st), 1)), lambda: np.tile(traces1, (len(st), 1)))
@@ -814,11 +856,15 @@ class AttitudeEstimator:
             return white[0]
 
         def covariance() -> np.ndarray:
+            if white_iso is not None:
+                return covariance_rows(b6, *white_iso)
             return white_once() + b6[:, _FULL_FROM6]
 
         def bound() -> np.ndarray:
             if gap:
                 return np.full(st.shape, math.pi)
+            if white_iso is not None:
+                return gchi.bound_iso_rows(probability, b6, *white_iso)
             total = white_once()[:, _SIX_OF9] + b6
             return np.minimum(math.pi, gchi.bound_from_cov_rows(probability, total))
 

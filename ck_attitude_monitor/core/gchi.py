@@ -23,6 +23,7 @@ import math
 
 import numpy as np
 
+from . import parallel
 from .errors import ParameterError
 
 try:       # the per-sample bound in C (_budget.c, built by setup.py), the same arithmetic
@@ -230,7 +231,36 @@ def bound_from_cov_rows(p: float, c: np.ndarray) -> np.ndarray:
     if _ckernel is None:
         return bound_from_cov(p, c.T)
     out = np.empty(len(c))
-    _ckernel.bound(table_for(p).table, np.ascontiguousarray(c, dtype=float), out)
+    table, c = table_for(p).table, np.ascontiguousarray(c, dtype=float)
+
+    def rows(a: int, b: int) -> None:
+        _ckernel.bound(table, c[a:b], out[a:b])
+    parallel.run_halves(rows, len(out))
+    return out
+
+
+_EYE9 = np.eye(3).reshape(1, 9)
+_SIX_OF9 = np.array([0, 1, 2, 4, 5, 8])                 # row-major 9 -> the six entries
+
+
+def bound_iso_rows(p: float, b6: np.ndarray, offset: np.ndarray, iso: np.ndarray) -> np.ndarray:
+    """
+    Bound (at most pi) of each row's ``(offset + iso I) + b6``: a white part plus the budget.
+
+    ``b6`` ``(n, 6)`` six entries, ``offset`` row-major ``(9,)``, ``iso`` ``(n,)``; the compiled
+    loop if built, else numpy with the same arithmetic.
+    """
+    offset = np.ascontiguousarray(offset, dtype=float).reshape(9)
+    if _ckernel is None:
+        white = offset.reshape(1, 9) + iso[:, None] * _EYE9
+        return np.minimum(math.pi, bound_from_cov_rows(p, white[:, _SIX_OF9] + b6))
+    out = np.empty(len(b6))
+    table = table_for(p).table
+    b6, iso = np.ascontiguousarray(b6, dtype=float), np.ascontiguousarray(iso, dtype=float)
+
+    def rows(a: int, b: int) -> None:
+        _ckernel.bound_iso(table, b6[a:b], offset, iso[a:b], out[a:b])
+    parallel.run_halves(rows, len(out))
     return out
 
 
