@@ -5,7 +5,7 @@
  * The step formulas of budget.py (its module docstring: PAPER.md "Beyond the paper"), in the same
  * order of operations as its Python-float streaming path: C is the mean of the attitudes at the
  * step's ends; each term adds its X (3x3) and W (3) to the step's, from its sums before the
- * step, and the total covariance takes dSigma = C X^T + X C^T + C diag(W) C^T once; the
+ * step, and the total covariance takes dSigma = C Y^T + Y C^T (Y = X + C diag(W) / 2) once; the
  * Gauss-Markov decay is step-exact (e^{-h/tau}, beta - 1 + e^{-beta} by its Taylor series below
  * 0.1). The tests check this kernel against the Python streaming and numpy batch paths to 1e-12.
  *
@@ -57,23 +57,6 @@ static void rotation(const double *q, double *c)
     c[6] = 2.0 * (xz - wy);
     c[7] = 2.0 * (yz + wx);
     c[8] = 1.0 - 2.0 * (xx + yy);
-}
-
-/* budget._gram: six entries of a diag(wt) a^T (3x3 a) */
-static void gram(const double *a, const double *wt, double *out)
-{
-    double b[9];
-    for (int k = 0; k < 3; k++) {
-        b[3 * k] = a[3 * k] * wt[0];
-        b[3 * k + 1] = a[3 * k + 1] * wt[1];
-        b[3 * k + 2] = a[3 * k + 2] * wt[2];
-    }
-    out[0] = a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
-    out[1] = a[0] * b[3] + a[1] * b[4] + a[2] * b[5];
-    out[2] = a[0] * b[6] + a[1] * b[7] + a[2] * b[8];
-    out[3] = a[3] * b[3] + a[4] * b[4] + a[5] * b[5];
-    out[4] = a[3] * b[6] + a[4] * b[7] + a[5] * b[8];
-    out[5] = a[6] * b[6] + a[7] * b[7] + a[8] * b[8];
 }
 
 /* budget._sym_product: six entries of a b^T + b a^T */
@@ -145,9 +128,11 @@ static const int OFF_J[6] = {1, 2, 0, 2, 0, 1};
 static void step_c(double *s, double h, const double *c0, const double *c1, const double *w,
                    Weights *wt)
 {
-    double c[9], x[9] = {0.0}, wd[3] = {0.0}, d[6], e[6];
+    double c[9], x[9] = {0.0}, wd[3] = {0.0}, d[6], cc = 0.0;
     for (int k = 0; k < 9; k++)
         c[k] = 0.5 * (c0[k] + c1[k]);
+    if (s[P_ON + 1] || s[P_ON + 2])
+        cc = dot9(c, c);                           /* shared by the two traces below */
     if (s[P_ON]) {                                           /* BiasTerm */
         double *a = s + S_BIAS_A;
         double hv[3] = {h * s[P_VB], h * s[P_VB + 1], h * s[P_VB + 2]};
@@ -167,7 +152,7 @@ static void step_c(double *s, double h, const double *c0, const double *c1, cons
             x[k] = x[k] + qh * kmat[k];
         for (int j = 0; j < 3; j++)
             wd[j] = wd[j] + wq;
-        s[S_RW_TR] += q * (h * (2.0 * dot9(c, kmat)) + 2.0 * g * dot9(c, c));
+        s[S_RW_TR] += q * (h * (2.0 * dot9(c, kmat)) + 2.0 * g * cc);
         double kk = h * (t0 + 0.5 * h);
         for (int k = 0; k < 9; k++)
             kmat[k] = kmat[k] + kk * c[k];
@@ -182,7 +167,7 @@ static void step_c(double *s, double h, const double *c0, const double *c1, cons
             x[k] = x[k] + vg * hm[k];
         for (int j = 0; j < 3; j++)
             wd[j] = wd[j] + vq;
-        s[S_GM_TR] += v * (wt->grow * (2.0 * dot9(c, hm)) + wt->quad * dot9(c, c));
+        s[S_GM_TR] += v * (wt->grow * (2.0 * dot9(c, hm)) + wt->quad * cc);
         for (int k = 0; k < 9; k++)
             hm[k] = wt->decay * hm[k] + wt->grow * c[k];
     }
@@ -217,11 +202,15 @@ static void step_c(double *s, double h, const double *c0, const double *c1, cons
             for (int m = 0; m < 6; m++)
                 g[6 * k + m] = g[6 * k + m] + c[3 * k + OFF_I[m]] * hw[OFF_J[m]];
     }
+    /* C X^T + X C^T + C diag(W) C^T = C Y^T + Y C^T with Y = X + C diag(W) / 2 */
+    double half[3] = {0.5 * wd[0], 0.5 * wd[1], 0.5 * wd[2]};
+    for (int i = 0; i < 9; i += 3)
+        for (int j = 0; j < 3; j++)
+            x[i + j] = x[i + j] + half[j] * c[i + j];
     sym_product(c, x, d);
-    gram(c, wd, e);
     double *sigma = s + S_SIGMA;
     for (int k = 0; k < 6; k++)
-        sigma[k] = sigma[k] + (d[k] + e[k]);
+        sigma[k] = sigma[k] + d[k];
 }
 
 /* One step between attitudes (w, x, y, z). */
@@ -259,7 +248,7 @@ static void traces_now(const double *s, double *tr)
 /* gchi.eigvalsh3 (closed form, same operations) then QuantileTable.lookup (bilinear). */
 static double bound_one(const double *table, int points, const double *cv)
 {
-    static const double TWO_PI_3 = 2.0 * 3.141592653589793 / 3.0;
+    static const double SQRT3 = 1.7320508075688772;          /* math.sqrt(3.0) */
     double xx = cv[0], xy = cv[1], xz = cv[2], yy = cv[3], yz = cv[4], zz = cv[5];
     double q = (xx + yy + zz) / 3.0;
     double p1 = xy * xy + xz * xz + yz * yz;
@@ -269,9 +258,11 @@ static double bound_one(const double *table, int points, const double *cv)
     double det = (a * (b * d - yz * yz) - xy * (xy * d - yz * xz) + xz * (xy * yz - b * xz));
     double r = det / (2.0 * (safe * safe * safe));
     r = r < -1.0 ? -1.0 : (r > 1.0 ? 1.0 : r);
-    double phi = acos(r) / 3.0;
-    double e1 = q + 2.0 * p * cos(phi);
-    double e3 = q + 2.0 * p * cos(phi + TWO_PI_3);
+    double c = cos(acos(r) / 3.0);
+    double sn = 1.0 - c * c;
+    sn = sqrt(sn > 0.0 ? sn : 0.0);
+    double e1 = q + 2.0 * p * c;
+    double e3 = q - p * (c + SQRT3 * sn);                    /* 2 p cos(phi + 2 pi / 3) */
     double e2 = 3.0 * q - e1 - e3;
     if (!(e1 > 0))
         return 0.0;

@@ -11,7 +11,8 @@ two accepted samples, C is the mean ``Cb = (C(q_before) + C(q_after)) / 2`` of t
 its ends and w the step's mean rate ``wb`` (given by the caller). Each term's covariance is
 advanced by an exact increment of the form ``dSigma = Cb X^T + X Cb^T + Cb diag(W) Cb^T``, with
 ``X`` (3x3) and ``W`` (3) from the term's running sums *before* the step; the terms' X and W
-add, so the total ``Sigma`` costs one such update a step. With ``A = int C ds``:
+add, so the total ``Sigma`` costs one such update a step (computed as ``Cb Y^T + Y Cb^T``,
+``Y = X + Cb diag(W) / 2``). With ``A = int C ds``:
 
 * constant bias ``b0 ~ N(0, diag(sb^2))``: ``Sigma = A D A^T`` (D = diag(sb^2)); A += h Cb, so
   ``X = h A D``, ``W = h^2 D``. Trace ``sum_j D_j |A[:, j]|^2``.
@@ -45,7 +46,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 import math
-from typing import Optional
 
 import numpy as np
 
@@ -79,20 +79,6 @@ def rotation_components(w, x, y, z) -> list:
     return [1.0 - 2.0 * (yy + zz), 2.0 * (xy - wz), 2.0 * (xz + wy),
             2.0 * (xy + wz), 1.0 - 2.0 * (xx + zz), 2.0 * (yz - wx),
             2.0 * (xz - wy), 2.0 * (yz + wx), 1.0 - 2.0 * (xx + yy)]
-
-
-def _gram(a: list, width: int = 3, weights: Optional[tuple] = None) -> list:
-    """Six entries of ``a D a^T`` for a 3x3 matrix ``a`` (D = diag(weights) or I)."""
-    a0, a1, a2, a3, a4, a5, a6, a7, a8 = a
-    if weights is not None:
-        w0, w1, w2 = weights
-        b0, b1, b2, b3, b4, b5, b6, b7, b8 = (a0 * w0, a1 * w1, a2 * w2, a3 * w0, a4 * w1,
-                                              a5 * w2, a6 * w0, a7 * w1, a8 * w2)
-    else:
-        b0, b1, b2, b3, b4, b5, b6, b7, b8 = a
-    return [a0 * b0 + a1 * b1 + a2 * b2, a0 * b3 + a1 * b4 + a2 * b5,
-            a0 * b6 + a1 * b7 + a2 * b8, a3 * b3 + a4 * b4 + a5 * b5,
-            a3 * b6 + a4 * b7 + a5 * b8, a6 * b6 + a7 * b7 + a8 * b8]
 
 
 def _sym_product(a: list, b: list) -> list:
@@ -476,6 +462,12 @@ class MisalignmentTerm(_Term):
         return self.var * _dot18(self._after)
 
 
+def _with_half(x: list, c: list, wd: list) -> list:
+    """``Y = X + C diag(W) / 2``: then ``C Y^T + Y C^T = C X^T + X C^T + C diag(W) C^T``."""
+    half = [0.5 * w for w in wd]
+    return [x[k] + half[k % 3] * c[k] for k in range(9)]
+
+
 def _dot9(a: list, b: list):
     """Frobenius product of two 3x3 component lists."""
     return (a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3] + a[4] * b[4]
@@ -621,8 +613,7 @@ class Budget:
             if dtr is not None:
                 term.tr += dtr
             term.advance(h, c, w)
-        cross, weighted = _sym_product(c, x), _gram(c, 3, wd)
-        self.sigma = [s + (p + r) for s, p, r in zip(self.sigma, cross, weighted)]
+        self.sigma = [s + d for s, d in zip(self.sigma, _sym_product(c, _with_half(x, c, wd)))]
 
     def steps_summary(self, h: np.ndarray, q_first: tuple, att: np.ndarray,
                       w: np.ndarray) -> tuple:
@@ -668,7 +659,7 @@ class Budget:
             x = [a + b for a, b in zip(x, dx)]
             wd = [a + b for a, b in zip(wd, dw)]
             columns[name] = self.frozen[name] + term.traces(before, dtr)
-        inc = [p + r for p, r in zip(_sym_product(c, x), _gram(c, 3, wd))]
+        inc = _sym_product(c, _with_half(x, c, wd))
         total = [s + np.cumsum(d) for s, d in zip(self.sigma, inc)]
         self.sigma = [float(t[-1]) for t in total]
         return np.column_stack([columns[name] for name in TERMS[1:]]), np.column_stack(total)

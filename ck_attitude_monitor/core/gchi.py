@@ -31,6 +31,7 @@ try:       # the per-sample bound in C (_budget.c, built by setup.py), the same 
 except ImportError:       # no compiler at install time: numpy below
     _ckernel = None
 
+_SQRT3 = math.sqrt(3.0)
 _QUAD_NODES = 24                  # Gauss-Legendre nodes per angle of the octant
 _TABLE_POINTS = 33                # grid points per axis of the quantile table (error < 1e-4)
 _ERF = np.frompyfunc(math.erf, 1, 1)
@@ -185,6 +186,10 @@ def eigvalsh3(c) -> tuple:
     """
     Eigenvalues ``(largest, middle, smallest)`` of symmetric 3x3 matrices (closed form).
 
+    Trigonometric (Cardano) form with ``c = cos(acos(r) / 3)``; the smallest from
+    ``cos(x + 2 pi / 3) = -c / 2 - sqrt(3) / 2 sin(x)``, ``sin(x) = sqrt(1 - c^2)`` (one cosine
+    fewer; as ill-conditioned as ``acos`` itself where two eigenvalues meet).
+
     :param c: the six entries ``(xx, xy, xz, yy, yz, zz)``, each an array (vectorised).
     """
     xx, xy, xz, yy, yz, zz = c
@@ -195,9 +200,10 @@ def eigvalsh3(c) -> tuple:
     safe = np.where(p > 0, p, 1.0)
     det = (a * (b * d - yz * yz) - xy * (xy * d - yz * xz) + xz * (xy * yz - b * xz))
     r = np.clip(det / (2.0 * safe ** 3), -1.0, 1.0)
-    phi = np.arccos(r) / 3.0
-    e1 = q + 2.0 * p * np.cos(phi)
-    e3 = q + 2.0 * p * np.cos(phi + 2.0 * math.pi / 3.0)
+    c = np.cos(np.arccos(r) / 3.0)
+    s = np.sqrt(np.maximum(1.0 - c * c, 0.0))       # sin of the same angle, in [0, pi/3]
+    e1 = q + 2.0 * p * c
+    e3 = q - p * (c + _SQRT3 * s)                    # 2 p cos(phi + 2 pi / 3)
     return e1, 3.0 * q - e1 - e3, e3
 
 
@@ -212,9 +218,10 @@ def eigvalsh3_one(c) -> tuple:
         return q, q, q
     det = (a * (b * d - yz * yz) - xy * (xy * d - yz * xz) + xz * (xy * yz - b * xz))
     r = min(max(det / (2.0 * p ** 3), -1.0), 1.0)
-    phi = math.acos(r) / 3.0
-    e1 = q + 2.0 * p * math.cos(phi)
-    e3 = q + 2.0 * p * math.cos(phi + 2.0 * math.pi / 3.0)
+    c = math.cos(math.acos(r) / 3.0)
+    s = math.sqrt(max(1.0 - c * c, 0.0))
+    e1 = q + 2.0 * p * c
+    e3 = q - p * (c + _SQRT3 * s)
     return e1, 3.0 * q - e1 - e3, e3
 
 
