@@ -4,9 +4,10 @@
  * The same steps as the streaming integrator, sample by sample: the fourth-order Magnus step
  * with two Gauss-Legendre nodes on the cubic through four neighbouring samples (POINT rates,
  * model 2.1), or the exact product of interval increments (INTERVAL rates, model 2.2); the
- * attitude is renormalised every step (to first order: its norm is 1 to rounding there). The formulas are those of integrator.magnus4_weights,
- * integrator.magnus4_theta and su2.exp_rotvec_c, in the same order of operations; the tests
- * check this kernel against the streaming path and the numpy batch path.
+ * attitude is renormalised every step (to first order: its norm is 1 to rounding there). The
+ * formulas are those of integrator.magnus4_weights, integrator.magnus4_theta and
+ * su2.exp_rotvec_c, in the same order of operations; the tests check this kernel against the
+ * streaming path and the numpy batch path.
  *
  * Arrays come through the buffer protocol (C-contiguous float64 / int64), no numpy headers.
  */
@@ -64,32 +65,35 @@ static void exp_rotvec(double tx, double ty, double tz, double *q)
     q[3] = k * tz;
 }
 
-/* integrator.magnus4_weights for one start (1 or 2) of a window h0, h1, h2 apart. */
-static void magnus4_weights(double h0, double h1, double h2, int start, double *a, double *b)
+/* integrator.magnus4_weights for starts 1 (a[0], b[0]) and 2 (a[1], b[1]) of a window h0, h1,
+ * h2 apart; the Lagrange denominators are shared by the two steps. */
+static void magnus4_weights(double h0, double h1, double h2, double a[2][4], double b[2][4])
 {
     double h01 = h0 + h1, h12 = h1 + h2;
     double span = h01 + h2;
     double inv0 = -1.0 / (h0 * h01 * span), inv1 = 1.0 / (h0 * h1 * h12);
     double inv2 = -1.0 / (h01 * h1 * h2), inv3 = 1.0 / (span * h12 * h2);
-    double h = start == 1 ? h1 : h2;
-    double offset = start == 1 ? h0 : h01;
-    double node[2][4];
-    for (int i = 0; i < 2; i++) {
-        double c = i == 0 ? 0.5 - GAUSS_OFFSET : 0.5 + GAUSS_OFFSET;
-        double e0 = offset + c * h;
-        double e1 = e0 - h0;
-        double e2 = e1 - h1;
-        double e3 = e2 - h2;
-        double p01 = e0 * e1, p23 = e2 * e3;
-        node[i][0] = e1 * p23 * inv0;
-        node[i][1] = e0 * p23 * inv1;
-        node[i][2] = p01 * e3 * inv2;
-        node[i][3] = p01 * e2 * inv3;
-    }
-    double half = 0.5 * h, k = MAGNUS_COMMUTATOR * h;
-    for (int j = 0; j < 4; j++) {
-        a[j] = half * (node[0][j] + node[1][j]);
-        b[j] = k * (node[1][j] - node[0][j]);
+    for (int s = 0; s < 2; s++) {
+        double h = s == 0 ? h1 : h2;
+        double offset = s == 0 ? h0 : h01;
+        double node[2][4];
+        for (int i = 0; i < 2; i++) {
+            double c = i == 0 ? 0.5 - GAUSS_OFFSET : 0.5 + GAUSS_OFFSET;
+            double e0 = offset + c * h;
+            double e1 = e0 - h0;
+            double e2 = e1 - h1;
+            double e3 = e2 - h2;
+            double p01 = e0 * e1, p23 = e2 * e3;
+            node[i][0] = e1 * p23 * inv0;
+            node[i][1] = e0 * p23 * inv1;
+            node[i][2] = p01 * e3 * inv2;
+            node[i][3] = p01 * e2 * inv3;
+        }
+        double half = 0.5 * h, k = MAGNUS_COMMUTATOR * h;
+        for (int j = 0; j < 4; j++) {
+            a[s][j] = half * (node[0][j] + node[1][j]);
+            b[s][j] = k * (node[1][j] - node[0][j]);
+        }
     }
 }
 
@@ -145,10 +149,8 @@ static void point_loop(const int64_t *t, const double *r, double *q, double *out
         const int64_t *s = t + k;
         int64_t d0 = s[1] - s[0], d1 = s[2] - s[1], d2 = s[3] - s[2];
         if (!have || d0 != key0 || d1 != key1 || d2 != key2) {   /* kept while spacings repeat */
-            double h0 = (double)d0 / NS_PER_S, h1 = (double)d1 / NS_PER_S;
-            double h2 = (double)d2 / NS_PER_S;
-            magnus4_weights(h0, h1, h2, 1, wa[0], wb[0]);
-            magnus4_weights(h0, h1, h2, 2, wa[1], wb[1]);
+            magnus4_weights((double)d0 / NS_PER_S, (double)d1 / NS_PER_S,
+                            (double)d2 / NS_PER_S, wa, wb);
             key0 = d0;
             key1 = d1;
             key2 = d2;
