@@ -7,7 +7,8 @@
  * attitude is renormalised every step (to first order: its norm is 1 to rounding there). The
  * formulas are those of integrator.magnus4_weights, integrator.magnus4_theta and
  * su2.exp_rotvec_c, in the same order of operations; the tests check this kernel against the
- * streaming path and the numpy batch path.
+ * streaming path and the numpy batch path. On x86-64 the POINT loop runs in two-lane SSE2
+ * form (below), bit for bit the scalar one (CK_KERNEL_SCALAR selects the scalar form there).
  *
  * Arrays come through the buffer protocol (C-contiguous float64 / int64), no numpy headers.
  */
@@ -15,6 +16,15 @@
 #include <Python.h>
 #include <math.h>
 #include <stdint.h>
+#if (defined(__SSE2__) || defined(_M_X64)) && !defined(CK_KERNEL_SCALAR)
+#include <emmintrin.h>
+#define CK_KERNEL_SSE2
+#endif
+#if defined(_MSC_VER)
+#define ALWAYS_INLINE static __forceinline
+#else
+#define ALWAYS_INLINE static inline __attribute__((always_inline))
+#endif
 
 #define NS_PER_S 1e9
 #define SMALL_ANGLE 1e-2
@@ -97,8 +107,9 @@ static void magnus4_weights(double h0, double h1, double h2, double a[2][4], dou
     }
 }
 
-/* integrator.magnus4_theta: A + A x B over the four samples starting at rates[0]. */
-static void magnus4_theta(const double *a, const double *b, const double *rates, double *theta)
+/* integrator.magnus4_theta: A + A x B over the four samples starting at rates[0] (used by the
+ * scalar form of point_loop; the SSE2 form repeats it lane by lane). */
+static inline void magnus4_theta(const double *a, const double *b, const double *rates, double *theta)
 {
     double ax = 0.0, ay = 0.0, az = 0.0, bx = 0.0, by = 0.0, bz = 0.0;
     for (int j = 0; j < 4; j++) {
@@ -139,6 +150,253 @@ static int parse_batch(PyObject *args, Py_buffer buf[4], Py_ssize_t lead, Py_ssi
     return 1;
 }
 
+#ifdef CK_KERNEL_SSE2
+/*
+ * Two-lane form of point_loop (SSE2, part of every x86-64). Every lane does the scalar
+ * operations of the functions above in the same order, so the results are the scalar form's
+ * bit for bit: a - b appears as a + (-b) and (-a) b as -(a b), which IEEE arithmetic rounds
+ * identically; only the leading 0.0 + of the weighted sums is dropped (it could turn -0.0 into
+ * +0.0, nothing else).
+ *
+ * - The committed step (interval 1, low lane) and the provisional step (interval 2, high lane)
+ *   of a sample share the window's rates: their rotation vectors and exponentials are computed
+ *   side by side, POINT_LAG samples ahead of the products (so the loop body holds independent
+ *   work beside the dependency chain of the attitude); each sample's rates are broadcast once.
+ * - A quaternion is a pair of vectors (w, x), (y, z); the product a (x) b takes a as
+ *   broadcast components with the signs of quat_mul, b as (b0, b1), (b1, b0), (b2, b3),
+ *   (b3, b2). The committed attitude after sample k is the left factor of two products: the
+ *   provisional attitude at k and the committed one after k + 1; its components are broadcast
+ *   once for both, and the two products are renormalised together (one lane each).
+ */
+#define VEC2(x) {(x), (x)}
+static const union { double d[2]; __m128d v; } vec_const[] = {
+    {VEC2(SMALL_ANGLE * SMALL_ANGLE)}, {VEC2(0.5)}, {VEC2(1.0)}, {VEC2(1.0 / 3840.0)},
+    {VEC2(1.0 / 48.0)}, {VEC2(1.0 / 384.0)}, {VEC2(0.125)}, {VEC2(1.5)}, {{-0.0, 0.0}},
+    {{0.0, -0.0}},
+};
+#undef VEC2
+#define VEC_SMALL2 vec_const[0].v
+#define VEC_HALF vec_const[1].v
+#define VEC_ONE vec_const[2].v
+#define TAYLOR_K4 vec_const[3].v              /* the constants of exp_rotvec's Taylor branch */
+#define TAYLOR_K2 vec_const[4].v
+#define TAYLOR_C4 vec_const[5].v
+#define TAYLOR_C2 vec_const[6].v
+#define VEC_THREE_HALVES vec_const[7].v
+#define SIGN_LO vec_const[8].v                /* xor: negate the low lane */
+#define SIGN_HI vec_const[9].v
+
+#define POINT_LAG 8        /* samples the exponentials run ahead of the products (power of 2) */
+#define SLOT(j) ((j) & (POINT_LAG - 1))
+
+/* The right factor b of a product: (b0, b1), (b1, b0), (b2, b3), (b3, b2). */
+typedef struct {
+    __m128d b01, b10, b23, b32;
+} quat_right;
+
+/* The left factor a of a product, broadcast with the signs of quat_mul: (a0, a0), (-a1, a1),
+ * (-a2, a2), (a2, -a2), (a3, a3). */
+typedef struct {
+    __m128d a0, a1s, a2s, a2t, a3;
+} quat_left;
+
+ALWAYS_INLINE void quat_left_of(__m128d wx, __m128d yz, quat_left *a)
+{
+    __m128d a2 = _mm_unpacklo_pd(yz, yz);
+    a->a0 = _mm_unpacklo_pd(wx, wx);
+    a->a1s = _mm_xor_pd(_mm_unpackhi_pd(wx, wx), SIGN_LO);
+    a->a2s = _mm_xor_pd(a2, SIGN_LO);
+    a->a2t = _mm_xor_pd(a2, SIGN_HI);
+    a->a3 = _mm_unpackhi_pd(yz, yz);
+}
+
+/* quat_mul(a, b), the sums in quat_mul's order: w = ((a0 b0 - a1 b1) - a2 b2) - a3 b3, ... */
+ALWAYS_INLINE void quat_mul_pair(const quat_left *a, const quat_right *b, __m128d *wx,
+                                 __m128d *yz)
+{
+    __m128d u = _mm_add_pd(_mm_mul_pd(a->a0, b->b01), _mm_mul_pd(a->a1s, b->b10));
+    __m128d v = _mm_add_pd(_mm_mul_pd(a->a0, b->b23), _mm_mul_pd(a->a1s, b->b32));
+    u = _mm_add_pd(u, _mm_mul_pd(a->a2s, b->b23));
+    v = _mm_add_pd(v, _mm_mul_pd(a->a2t, b->b01));
+    *wx = _mm_sub_pd(u, _mm_mul_pd(a->a3, b->b32));
+    *yz = _mm_add_pd(v, _mm_mul_pd(a->a3, b->b10));
+}
+
+/* renormalize on one quaternion (wx, yz): n = ((w w + x x) + y y) + z z, times 1.5 - n / 2. */
+ALWAYS_INLINE void renormalize_pair(__m128d *wx, __m128d *yz)
+{
+    __m128d t = _mm_mul_pd(*wx, *wx), u = _mm_mul_pd(*yz, *yz);
+    __m128d n = _mm_add_sd(t, _mm_unpackhi_pd(t, t));
+    n = _mm_add_sd(n, u);
+    n = _mm_add_sd(n, _mm_unpackhi_pd(u, u));
+    __m128d s = _mm_sub_sd(VEC_THREE_HALVES, _mm_mul_sd(VEC_HALF, n));
+    s = _mm_unpacklo_pd(s, s);
+    *wx = _mm_mul_pd(*wx, s);
+    *yz = _mm_mul_pd(*yz, s);
+}
+
+/* renormalize on two quaternions at once, p in the low lane, c in the high lane. */
+ALWAYS_INLINE void renormalize_two(__m128d *pwx, __m128d *pyz, __m128d *cwx, __m128d *cyz)
+{
+    __m128d tp = _mm_mul_pd(*pwx, *pwx), up = _mm_mul_pd(*pyz, *pyz);
+    __m128d tc = _mm_mul_pd(*cwx, *cwx), uc = _mm_mul_pd(*cyz, *cyz);
+    __m128d n = _mm_add_pd(_mm_unpacklo_pd(tp, tc), _mm_unpackhi_pd(tp, tc));
+    n = _mm_add_pd(n, _mm_unpacklo_pd(up, uc));
+    n = _mm_add_pd(n, _mm_unpackhi_pd(up, uc));
+    __m128d s = _mm_sub_pd(VEC_THREE_HALVES, _mm_mul_pd(VEC_HALF, n));
+    __m128d sp = _mm_unpacklo_pd(s, s), sc = _mm_unpackhi_pd(s, s);
+    *pwx = _mm_mul_pd(*pwx, sp);
+    *pyz = _mm_mul_pd(*pyz, sp);
+    *cwx = _mm_mul_pd(*cwx, sc);
+    *cyz = _mm_mul_pd(*cyz, sc);
+}
+
+/* The exponentials of one sample's steps: [0] committed (interval 1), [1] provisional. */
+typedef struct {
+    quat_right step[2];
+} point_operands;
+
+/* State of the operand pipeline: the Magnus weights of both steps as lane pairs (kept while
+ * the spacings repeat) and the broadcast rates of the last four samples. */
+typedef struct {
+    __m128d wa[4], wb[4];               /* low lane: committed step, high lane: provisional */
+    __m128d rates[4][3];                /* sample j at rates[j % 4] */
+    int64_t key0, key1, key2;
+    int have;
+} point_state;
+
+ALWAYS_INLINE void broadcast_rates(point_state *ps, const double *r, Py_ssize_t j)
+{
+    __m128d *slot = ps->rates[j & 3];
+    slot[0] = _mm_load1_pd(r + 3 * j);
+    slot[1] = _mm_load1_pd(r + 3 * j + 1);
+    slot[2] = _mm_load1_pd(r + 3 * j + 2);
+}
+
+/* The operands of sample k (stamps t + k .. t + k + 3, rates of samples k .. k + 3, the last
+ * one broadcast here). */
+ALWAYS_INLINE void operands_of(point_state *ps, const int64_t *t, const double *r,
+                               Py_ssize_t k, point_operands *op)
+{
+    const int64_t *s = t + k;
+    int64_t d0 = s[1] - s[0], d1 = s[2] - s[1], d2 = s[3] - s[2];
+    if (!ps->have || d0 != ps->key0 || d1 != ps->key1 || d2 != ps->key2) {
+        double a[2][4], b[2][4];
+        magnus4_weights((double)d0 / NS_PER_S, (double)d1 / NS_PER_S, (double)d2 / NS_PER_S,
+                        a, b);
+        for (int j = 0; j < 4; j++) {
+            ps->wa[j] = _mm_set_pd(a[1][j], a[0][j]);
+            ps->wb[j] = _mm_set_pd(b[1][j], b[0][j]);
+        }
+        ps->key0 = d0;
+        ps->key1 = d1;
+        ps->key2 = d2;
+        ps->have = 1;
+    }
+    broadcast_rates(ps, r, k + 3);
+    /* magnus4_theta, both steps */
+    const __m128d *w = ps->rates[k & 3];
+    __m128d ax = _mm_mul_pd(ps->wa[0], w[0]), ay = _mm_mul_pd(ps->wa[0], w[1]);
+    __m128d az = _mm_mul_pd(ps->wa[0], w[2]), bx = _mm_mul_pd(ps->wb[0], w[0]);
+    __m128d by = _mm_mul_pd(ps->wb[0], w[1]), bz = _mm_mul_pd(ps->wb[0], w[2]);
+    for (int j = 1; j < 4; j++) {
+        w = ps->rates[(k + j) & 3];
+        ax = _mm_add_pd(ax, _mm_mul_pd(ps->wa[j], w[0]));
+        ay = _mm_add_pd(ay, _mm_mul_pd(ps->wa[j], w[1]));
+        az = _mm_add_pd(az, _mm_mul_pd(ps->wa[j], w[2]));
+        bx = _mm_add_pd(bx, _mm_mul_pd(ps->wb[j], w[0]));
+        by = _mm_add_pd(by, _mm_mul_pd(ps->wb[j], w[1]));
+        bz = _mm_add_pd(bz, _mm_mul_pd(ps->wb[j], w[2]));
+    }
+    __m128d tx = _mm_add_pd(ax, _mm_sub_pd(_mm_mul_pd(ay, bz), _mm_mul_pd(az, by)));
+    __m128d ty = _mm_add_pd(ay, _mm_sub_pd(_mm_mul_pd(az, bx), _mm_mul_pd(ax, bz)));
+    __m128d tz = _mm_add_pd(az, _mm_sub_pd(_mm_mul_pd(ax, by), _mm_mul_pd(ay, bx)));
+    /* exp_rotvec, both steps: the Taylor branch side by side, else lane by lane */
+    __m128d a2 = _mm_add_pd(_mm_add_pd(_mm_mul_pd(tx, tx), _mm_mul_pd(ty, ty)),
+                            _mm_mul_pd(tz, tz));
+    __m128d c, dx, dy, dz;
+    if (_mm_movemask_pd(_mm_cmplt_pd(a2, VEC_SMALL2)) == 3) {
+        __m128d kk = _mm_add_pd(VEC_HALF, _mm_mul_pd(a2, _mm_sub_pd(_mm_mul_pd(a2, TAYLOR_K4),
+                                                                    TAYLOR_K2)));
+        c = _mm_add_pd(VEC_ONE, _mm_mul_pd(a2, _mm_sub_pd(_mm_mul_pd(a2, TAYLOR_C4),
+                                                          TAYLOR_C2)));
+        dx = _mm_mul_pd(kk, tx);
+        dy = _mm_mul_pd(kk, ty);
+        dz = _mm_mul_pd(kk, tz);
+    } else {
+        double lo[4], hi[4];
+        exp_rotvec(_mm_cvtsd_f64(tx), _mm_cvtsd_f64(ty), _mm_cvtsd_f64(tz), lo);
+        exp_rotvec(_mm_cvtsd_f64(_mm_unpackhi_pd(tx, tx)), _mm_cvtsd_f64(_mm_unpackhi_pd(ty, ty)),
+                   _mm_cvtsd_f64(_mm_unpackhi_pd(tz, tz)), hi);
+        c = _mm_set_pd(hi[0], lo[0]);
+        dx = _mm_set_pd(hi[1], lo[1]);
+        dy = _mm_set_pd(hi[2], lo[2]);
+        dz = _mm_set_pd(hi[3], lo[3]);
+    }
+    op->step[0].b01 = _mm_unpacklo_pd(c, dx);
+    op->step[0].b10 = _mm_unpacklo_pd(dx, c);
+    op->step[0].b23 = _mm_unpacklo_pd(dy, dz);
+    op->step[0].b32 = _mm_unpacklo_pd(dz, dy);
+    op->step[1].b01 = _mm_unpackhi_pd(c, dx);
+    op->step[1].b10 = _mm_unpackhi_pd(dx, c);
+    op->step[1].b23 = _mm_unpackhi_pd(dy, dz);
+    op->step[1].b32 = _mm_unpackhi_pd(dz, dy);
+}
+
+/* Sample k of the product chain. On entry (qwx, qyz) is the committed attitude after k: the
+ * left factor of the provisional attitude at k (cur's step 1, written to o) and, unless k is
+ * the last sample, of the committed attitude after k + 1 (next's step 0), which replaces it. */
+ALWAYS_INLINE void products_of(__m128d *qwx, __m128d *qyz, const point_operands *cur,
+                               const point_operands *next, double *o)
+{
+    quat_left a;
+    __m128d pwx, pyz;
+    quat_left_of(*qwx, *qyz, &a);
+    quat_mul_pair(&a, &cur->step[1], &pwx, &pyz);            /* provisional at k */
+    if (next) {
+        quat_mul_pair(&a, &next->step[0], qwx, qyz);         /* committed after k + 1 */
+        renormalize_two(&pwx, &pyz, qwx, qyz);
+    } else {
+        renormalize_pair(&pwx, &pyz);
+    }
+    _mm_storeu_pd(o, pwx);
+    _mm_storeu_pd(o + 2, pyz);
+}
+
+static void point_loop(const int64_t *t, const double *r, double *q, double *out, Py_ssize_t n)
+{
+    point_state ps;
+    point_operands ring[POINT_LAG];     /* sample j at ring[SLOT(j)] */
+    if (n <= 0)
+        return;
+    ps.have = 0;
+    for (Py_ssize_t j = 0; j < 3; j++)
+        broadcast_rates(&ps, r, j);
+    Py_ssize_t lead = n < POINT_LAG ? n : POINT_LAG;
+    for (Py_ssize_t k = 0; k < lead; k++)
+        operands_of(&ps, t, r, k, &ring[k]);
+    /* the committed attitude after sample 0 */
+    quat_left a;
+    __m128d qwx, qyz;
+    quat_left_of(_mm_loadu_pd(q), _mm_loadu_pd(q + 2), &a);
+    quat_mul_pair(&a, &ring[0].step[0], &qwx, &qyz);
+    renormalize_pair(&qwx, &qyz);
+    /* sample k: the provisional attitude at k, the committed one after k + 1; the slot of k
+     * is then free for the operands of k + POINT_LAG */
+    Py_ssize_t k = 0;
+    for (; k + POINT_LAG < n; k++) {
+        products_of(&qwx, &qyz, &ring[SLOT(k)], &ring[SLOT(k + 1)],
+                    out + 4 * k);
+        operands_of(&ps, t, r, k + POINT_LAG, &ring[SLOT(k)]);
+    }
+    for (; k + 1 < n; k++)
+        products_of(&qwx, &qyz, &ring[SLOT(k)], &ring[SLOT(k + 1)],
+                    out + 4 * k);
+    products_of(&qwx, &qyz, &ring[SLOT(k)], NULL, out + 4 * k);
+    _mm_storeu_pd(q, qwx);
+    _mm_storeu_pd(q + 2, qyz);
+}
+#else
 static void point_loop(const int64_t *t, const double *r, double *q, double *out, Py_ssize_t n)
 {
     double theta[3], dq[4];
@@ -167,6 +425,7 @@ static void point_loop(const int64_t *t, const double *r, double *q, double *out
         renormalize(out + 4 * k);
     }
 }
+#endif
 
 static void interval_loop(const int64_t *t, const double *r, double *q, double *out,
                           Py_ssize_t n)
