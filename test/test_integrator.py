@@ -157,6 +157,25 @@ def test_stamps_must_increase():
     assert it.count == 1
 
 
+@pytest.mark.parametrize('semantics', list(RateSemantics))
+def test_batch_rejects_stamps_that_do_not_increase(rng, semantics, batch_path):
+    """Past the start-up the compiled kernel checks the stamps; the state stays as it was."""
+    stamps = 10**9 + np.arange(40, dtype=np.int64) * 1_000_000
+    rates = rng.normal(0.0, 1.5, (40, 3))
+    expect = integrate(stamps, rates, semantics)
+    it = AttitudeIntegrator(semantics)
+    it.update_many(stamps[:10], rates[:10])
+    before = (it.count, it.attitude, it.last_stamp_ns)
+    for sample, stamp in ((0, stamps[9]), (2, stamps[5]), (5, stamps[14]), (29, stamps[38])):
+        wrong = stamps[10:].copy()
+        wrong[sample] = stamp                  # repeats or goes back before the one before it
+        with pytest.raises(InputError, match=f'increase strictly: sample {sample} of'):
+            it.update_many(wrong, rates[10:])
+        assert (it.count, it.attitude, it.last_stamp_ns) == before
+    np.testing.assert_allclose(it.update_many(stamps[10:], rates[10:]), expect[10:], atol=1e-14,
+                               rtol=0)
+
+
 def test_unit_norm_error_over_ten_million_steps(rng, batch_path):
     """Renormalisation: |q| - 1 stays below 1e-12 after 1e7 batch steps (in chunks)."""
     it = AttitudeIntegrator()

@@ -109,7 +109,8 @@ static void magnus4_weights(double h0, double h1, double h2, double a[2][4], dou
 
 /* integrator.magnus4_theta: A + A x B over the four samples starting at rates[0] (used by the
  * scalar form of point_loop; the SSE2 form repeats it lane by lane). */
-static inline void magnus4_theta(const double *a, const double *b, const double *rates, double *theta)
+static inline void magnus4_theta(const double *a, const double *b, const double *rates,
+                                 double *theta)
 {
     double ax = 0.0, ay = 0.0, az = 0.0, bx = 0.0, by = 0.0, bz = 0.0;
     for (int j = 0; j < 4; j++) {
@@ -263,6 +264,7 @@ typedef struct {
     __m128d rates[4][3];                /* sample j at rates[j % 4] */
     int64_t key0, key1, key2;
     int have;
+    int rising;                         /* every stamp so far above the one before */
 } point_state;
 
 ALWAYS_INLINE void broadcast_rates(point_state *ps, const double *r, Py_ssize_t j)
@@ -274,12 +276,13 @@ ALWAYS_INLINE void broadcast_rates(point_state *ps, const double *r, Py_ssize_t 
 }
 
 /* The operands of sample k (stamps t + k .. t + k + 3, rates of samples k .. k + 3, the last
- * one broadcast here). */
+ * one broadcast here); checks the newest stamp spacing. */
 ALWAYS_INLINE void operands_of(point_state *ps, const int64_t *t, const double *r,
                                Py_ssize_t k, point_operands *op)
 {
     const int64_t *s = t + k;
     int64_t d0 = s[1] - s[0], d1 = s[2] - s[1], d2 = s[3] - s[2];
+    ps->rising &= d2 > 0;
     if (!ps->have || d0 != ps->key0 || d1 != ps->key1 || d2 != ps->key2) {
         double a[2][4], b[2][4];
         magnus4_weights((double)d0 / NS_PER_S, (double)d1 / NS_PER_S, (double)d2 / NS_PER_S,
@@ -363,13 +366,14 @@ ALWAYS_INLINE void products_of(__m128d *qwx, __m128d *qyz, const point_operands 
     _mm_storeu_pd(o + 2, pyz);
 }
 
-static void point_loop(const int64_t *t, const double *r, double *q, double *out, Py_ssize_t n)
+static int point_loop(const int64_t *t, const double *r, double *q, double *out, Py_ssize_t n)
 {
     point_state ps;
     point_operands ring[POINT_LAG];     /* sample j at ring[SLOT(j)] */
     if (n <= 0)
-        return;
+        return 1;
     ps.have = 0;
+    ps.rising = t[1] > t[0] && t[2] > t[1];
     for (Py_ssize_t j = 0; j < 3; j++)
         broadcast_rates(&ps, r, j);
     Py_ssize_t lead = n < POINT_LAG ? n : POINT_LAG;
@@ -395,17 +399,20 @@ static void point_loop(const int64_t *t, const double *r, double *q, double *out
     products_of(&qwx, &qyz, &ring[SLOT(k)], NULL, out + 4 * k);
     _mm_storeu_pd(q, qwx);
     _mm_storeu_pd(q + 2, qyz);
+    return ps.rising;
 }
 #else
-static void point_loop(const int64_t *t, const double *r, double *q, double *out, Py_ssize_t n)
+static int point_loop(const int64_t *t, const double *r, double *q, double *out, Py_ssize_t n)
 {
     double theta[3], dq[4];
     int64_t key0 = 0, key1 = 0, key2 = 0;
     double wa[2][4], wb[2][4];
     int have = 0;
+    int rising = n <= 0 || (t[1] > t[0] && t[2] > t[1]);
     for (Py_ssize_t k = 0; k < n; k++) {
         const int64_t *s = t + k;
         int64_t d0 = s[1] - s[0], d1 = s[2] - s[1], d2 = s[3] - s[2];
+        rising &= d2 > 0;
         if (!have || d0 != key0 || d1 != key1 || d2 != key2) {   /* kept while spacings repeat */
             magnus4_weights((double)d0 / NS_PER_S, (double)d1 / NS_PER_S,
                             (double)d2 / NS_PER_S, wa, wb);
@@ -424,14 +431,17 @@ static void point_loop(const int64_t *t, const double *r, double *q, double *out
         quat_mul(q, dq, out + 4 * k);
         renormalize(out + 4 * k);
     }
+    return rising;
 }
 #endif
 
-static void interval_loop(const int64_t *t, const double *r, double *q, double *out,
-                          Py_ssize_t n)
+static int interval_loop(const int64_t *t, const double *r, double *q, double *out,
+                         Py_ssize_t n)
 {
     double dq[4];
+    int rising = 1;
     for (Py_ssize_t k = 0; k < n; k++) {
+        rising &= t[k + 1] > t[k];
         double h = (double)(t[k + 1] - t[k]) / NS_PER_S;
         const double *w = r + 3 * (k + 1);
         exp_rotvec(w[0] * h, w[1] * h, w[2] * h, dq);
@@ -440,13 +450,15 @@ static void interval_loop(const int64_t *t, const double *r, double *q, double *
         for (int i = 0; i < 4; i++)
             out[4 * k + i] = q[i];
     }
+    return rising;
 }
 
 PyDoc_STRVAR(point_batch_doc,
 "point_batch(stamps_ns, rates, committed, out)\n\n"
 "POINT rates: stamps_ns int64 (n + 3), rates float64 (n + 3, 3) with the three samples before\n"
 "the batch first; committed float64 (4,) is the committed attitude, updated in place; out\n"
-"float64 (n, 4) receives the attitude at each new stamp.");
+"float64 (n, 4) receives the attitude at each new stamp. Returns whether the stamps increase\n"
+"strictly (if not, committed and out hold no meaningful values).");
 
 static PyObject *point_batch(PyObject *self, PyObject *args)
 {
@@ -455,19 +467,20 @@ static PyObject *point_batch(PyObject *self, PyObject *args)
     (void)self;
     if (!parse_batch(args, buf, 3, &n))
         return NULL;
+    int rising;
     Py_BEGIN_ALLOW_THREADS
-    point_loop((const int64_t *)buf[0].buf, (const double *)buf[1].buf, (double *)buf[2].buf,
-               (double *)buf[3].buf, n);
+    rising = point_loop((const int64_t *)buf[0].buf, (const double *)buf[1].buf,
+                        (double *)buf[2].buf, (double *)buf[3].buf, n);
     Py_END_ALLOW_THREADS
     release(buf);
-    Py_RETURN_NONE;
+    return PyBool_FromLong(rising);
 }
 
 PyDoc_STRVAR(interval_batch_doc,
 "interval_batch(stamps_ns, rates, committed, out)\n\n"
 "INTERVAL rates: stamps_ns int64 (n + 1) with the stamp before the batch first, rates float64\n"
 "(n + 1, 3) aligned with them (the first row unused); committed float64 (4,) updated in place;\n"
-"out float64 (n, 4).");
+"out float64 (n, 4). Returns whether the stamps increase strictly, as point_batch.");
 
 static PyObject *interval_batch(PyObject *self, PyObject *args)
 {
@@ -476,12 +489,13 @@ static PyObject *interval_batch(PyObject *self, PyObject *args)
     (void)self;
     if (!parse_batch(args, buf, 1, &n))
         return NULL;
+    int rising;
     Py_BEGIN_ALLOW_THREADS
-    interval_loop((const int64_t *)buf[0].buf, (const double *)buf[1].buf, (double *)buf[2].buf,
-                  (double *)buf[3].buf, n);
+    rising = interval_loop((const int64_t *)buf[0].buf, (const double *)buf[1].buf,
+                           (double *)buf[2].buf, (double *)buf[3].buf, n);
     Py_END_ALLOW_THREADS
     release(buf);
-    Py_RETURN_NONE;
+    return PyBool_FromLong(rising);
 }
 
 static PyMethodDef methods[] = {

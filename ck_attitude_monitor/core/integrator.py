@@ -284,15 +284,18 @@ class AttitudeIntegrator:
         rates = np.asarray(rates, dtype=float).reshape(-1, 3)
         if len(stamps_ns) != len(rates):
             raise InputError(f'{len(stamps_ns)} stamps but {len(rates)} rate samples')
-        self._check_increasing(stamps_ns)
-        out = np.empty((len(stamps_ns), 4))
         head = min(len(stamps_ns), max(0, 4 - self._count))
+        if _kernel is None or head:      # else the kernel checks the stamps as it goes
+            self._check_increasing(stamps_ns)
+        out = np.empty((len(stamps_ns), 4))
         for i in range(head):
             out[i] = self.update(stamps_ns[i], *rates[i])
         if head == len(stamps_ns):
             return out
         if _kernel is not None:
-            self._kernel_batch(stamps_ns[head:], rates[head:], out[head:])
+            if not self._kernel_batch(stamps_ns[head:], rates[head:], out[head:]):
+                self._check_increasing(stamps_ns)                 # raises
+                raise InputError('stamps must increase strictly')
             return out
         step = self._interval_batch if self.semantics is RateSemantics.INTERVAL \
             else self._point_batch
@@ -301,12 +304,14 @@ class AttitudeIntegrator:
             out[a:b] = step(stamps_ns[a:b], rates[a:b])
         return out
 
-    def _kernel_batch(self, stamps_ns: np.ndarray, rates: np.ndarray, out: np.ndarray) -> None:
+    def _kernel_batch(self, stamps_ns: np.ndarray, rates: np.ndarray, out: np.ndarray) -> bool:
         """
         Run the compiled kernel: the streaming steps sample by sample, renormalised each step.
 
         Writes into ``out`` (C-contiguous). The first samples, whose windows reach back into
         the previous batch, go through a short joined array; the rest straight from the inputs.
+        Returns whether the stamps increase strictly (from the last one before the batch); if
+        not, the state is left as it was.
         """
         lead = 1 if self.semantics is RateSemantics.INTERVAL else 3
         run = _kernel.interval_batch if lead == 1 else _kernel.point_batch
@@ -314,13 +319,17 @@ class AttitudeIntegrator:
         rates = np.ascontiguousarray(rates)
         committed = np.array(self._committed, dtype=float)
         head = min(lead, len(stamps_ns))
-        run(np.concatenate([np.array(self._stamps, dtype=np.int64)[-lead:], stamps_ns[:head]]),
+        rising = run(
+            np.concatenate([np.array(self._stamps, dtype=np.int64)[-lead:], stamps_ns[:head]]),
             np.vstack([np.array(self._rates, dtype=float)[-lead:], rates[:head]]), committed,
             out[:head])
         if len(stamps_ns) > head:
-            run(stamps_ns, rates, committed, out[head:])
+            rising = run(stamps_ns, rates, committed, out[head:]) and rising
+        if not rising:
+            return False
         self._committed = tuple(committed.tolist())
         self._finish_batch(stamps_ns, rates, tuple(out[-1].tolist()))
+        return True
 
     def _check_increasing(self, stamps_ns: np.ndarray) -> None:
         prev = self._stamps[-1] if self._stamps else None
@@ -363,9 +372,8 @@ class AttitudeIntegrator:
     def _finish_batch(self, stamps_ns: np.ndarray, rates: np.ndarray, attitude: tuple) -> None:
         if self.semantics is RateSemantics.INTERVAL:
             self._committed = attitude
-        for t, w in zip(stamps_ns[-4:], rates[-4:]):
-            self._stamps.append(int(t))
-            self._rates.append(tuple(float(c) for c in w))
+        self._stamps.extend(stamps_ns[-4:].tolist())          # Python ints and floats
+        self._rates.extend(tuple(w) for w in rates[-4:].tolist())
         self._count += len(stamps_ns)
         self.attitude = attitude
 
