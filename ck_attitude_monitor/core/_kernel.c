@@ -76,8 +76,9 @@ static void exp_rotvec(double tx, double ty, double tz, double *q)
 }
 
 /* integrator.magnus4_weights for starts 1 (a[0], b[0]) and 2 (a[1], b[1]) of a window h0, h1,
- * h2 apart; the Lagrange denominators are shared by the two steps. */
-static void magnus4_weights(double h0, double h1, double h2, double a[2][4], double b[2][4])
+ * h2 apart; the Lagrange denominators are shared by the two steps (the scalar form of
+ * point_loop; the SSE2 form repeats it lane by lane). */
+static inline void magnus4_weights(double h0, double h1, double h2, double a[2][4], double b[2][4])
 {
     double h01 = h0 + h1, h12 = h1 + h2;
     double span = h01 + h2;
@@ -173,7 +174,8 @@ static int parse_batch(PyObject *args, Py_buffer buf[4], Py_ssize_t lead, Py_ssi
 static const union { double d[2]; __m128d v; } vec_const[] = {
     {VEC2(SMALL_ANGLE * SMALL_ANGLE)}, {VEC2(0.5)}, {VEC2(1.0)}, {VEC2(1.0 / 3840.0)},
     {VEC2(1.0 / 48.0)}, {VEC2(1.0 / 384.0)}, {VEC2(0.125)}, {VEC2(1.5)}, {{-0.0, 0.0}},
-    {{0.0, -0.0}},
+    {{0.0, -0.0}}, {{-1.0, 1.0}}, {VEC2(NS_PER_S)}, {VEC2(0.28867513459481287)},
+    {VEC2(0.14433756729740643)},
 };
 #undef VEC2
 #define VEC_SMALL2 vec_const[0].v
@@ -186,6 +188,12 @@ static const union { double d[2]; __m128d v; } vec_const[] = {
 #define VEC_THREE_HALVES vec_const[7].v
 #define SIGN_LO vec_const[8].v                /* xor: negate the low lane */
 #define SIGN_HI vec_const[9].v
+#define SIGN_ONES vec_const[10].v             /* the numerators of magnus4_weights' inverses */
+#define VEC_NS_PER_S vec_const[11].v
+#define VEC_GAUSS_OFFSET vec_const[12].v      /* GAUSS_OFFSET, MAGNUS_COMMUTATOR */
+#define VEC_COMMUTATOR vec_const[13].v
+#define GAUSS_NODE(i) ((i) == 0 ? _mm_sub_pd(VEC_HALF, VEC_GAUSS_OFFSET) \
+                       : _mm_add_pd(VEC_HALF, VEC_GAUSS_OFFSET))
 
 #define POINT_LAG 8        /* samples the exponentials run ahead of the products (power of 2) */
 #define SLOT(j) ((j) & (POINT_LAG - 1))
@@ -252,6 +260,48 @@ ALWAYS_INLINE void renormalize_two(__m128d *pwx, __m128d *pyz, __m128d *cwx, __m
     *cyz = _mm_mul_pd(*cyz, sc);
 }
 
+/* magnus4_weights of the spacings d0, d1, d2 (ns), start 1 in the low lanes and start 2 in the
+ * high lanes of wa, wb: the scalar function's operations lane by lane. */
+static void magnus4_weights_pair(int64_t d0, int64_t d1, int64_t d2, __m128d wa[4],
+                                 __m128d wb[4])
+{
+    __m128d h0h1 = _mm_div_pd(_mm_set_pd((double)d1, (double)d0), VEC_NS_PER_S);
+    double h2 = (double)d2 / NS_PER_S;
+    __m128d h1h2 = _mm_unpacklo_pd(_mm_unpackhi_pd(h0h1, h0h1), _mm_set_sd(h2));
+    __m128d h01h12 = _mm_add_pd(h0h1, h1h2);                  /* h0 + h1, h1 + h2 */
+    double span = _mm_cvtsd_f64(h01h12) + h2;
+    __m128d h0 = _mm_unpacklo_pd(h0h1, h0h1), h1 = _mm_unpackhi_pd(h0h1, h0h1);
+    __m128d h2v = _mm_set1_pd(h2), spanv = _mm_set1_pd(span);
+    /* inv0, inv1 = -1 / (h0 h01 span), 1 / (h0 h1 h12); inv2, inv3 = -1 / (h01 h1 h2),
+     * 1 / (span h12 h2) */
+    __m128d h01_h1 = _mm_shuffle_pd(h01h12, h0h1, 2);
+    __m128d inv01 = _mm_div_pd(SIGN_ONES, _mm_mul_pd(_mm_mul_pd(h0, h01_h1),
+                                                     _mm_unpackhi_pd(spanv, h01h12)));
+    __m128d inv23 = _mm_div_pd(SIGN_ONES, _mm_mul_pd(_mm_mul_pd(_mm_unpacklo_pd(h01h12, spanv),
+                                                                _mm_unpackhi_pd(h0h1, h01h12)),
+                                                     h2v));
+    __m128d inv[4] = {_mm_unpacklo_pd(inv01, inv01), _mm_unpackhi_pd(inv01, inv01),
+                      _mm_unpacklo_pd(inv23, inv23), _mm_unpackhi_pd(inv23, inv23)};
+    __m128d h = h1h2, offset = _mm_unpacklo_pd(h0h1, h01h12);       /* (h1, h2), (h0, h01) */
+    __m128d node[2][4];
+    for (int i = 0; i < 2; i++) {
+        __m128d e0 = _mm_add_pd(offset, _mm_mul_pd(GAUSS_NODE(i), h));
+        __m128d e1 = _mm_sub_pd(e0, h0);
+        __m128d e2 = _mm_sub_pd(e1, h1);
+        __m128d e3 = _mm_sub_pd(e2, h2v);
+        __m128d p01 = _mm_mul_pd(e0, e1), p23 = _mm_mul_pd(e2, e3);
+        node[i][0] = _mm_mul_pd(_mm_mul_pd(e1, p23), inv[0]);
+        node[i][1] = _mm_mul_pd(_mm_mul_pd(e0, p23), inv[1]);
+        node[i][2] = _mm_mul_pd(_mm_mul_pd(p01, e3), inv[2]);
+        node[i][3] = _mm_mul_pd(_mm_mul_pd(p01, e2), inv[3]);
+    }
+    __m128d half = _mm_mul_pd(VEC_HALF, h), k = _mm_mul_pd(VEC_COMMUTATOR, h);
+    for (int j = 0; j < 4; j++) {
+        wa[j] = _mm_mul_pd(half, _mm_add_pd(node[0][j], node[1][j]));
+        wb[j] = _mm_mul_pd(k, _mm_sub_pd(node[1][j], node[0][j]));
+    }
+}
+
 /* The exponentials of one sample's steps: [0] committed (interval 1), [1] provisional. */
 typedef struct {
     quat_right step[2];
@@ -284,13 +334,7 @@ ALWAYS_INLINE void operands_of(point_state *ps, const int64_t *t, const double *
     int64_t d0 = s[1] - s[0], d1 = s[2] - s[1], d2 = s[3] - s[2];
     ps->rising &= d2 > 0;
     if (!ps->have || d0 != ps->key0 || d1 != ps->key1 || d2 != ps->key2) {
-        double a[2][4], b[2][4];
-        magnus4_weights((double)d0 / NS_PER_S, (double)d1 / NS_PER_S, (double)d2 / NS_PER_S,
-                        a, b);
-        for (int j = 0; j < 4; j++) {
-            ps->wa[j] = _mm_set_pd(a[1][j], a[0][j]);
-            ps->wb[j] = _mm_set_pd(b[1][j], b[0][j]);
-        }
+        magnus4_weights_pair(d0, d1, d2, ps->wa, ps->wb);
         ps->key0 = d0;
         ps->key1 = d1;
         ps->key2 = d2;
