@@ -29,8 +29,11 @@
 #define NS_PER_S 1e9
 #define SMALL_ANGLE 1e-2
 
-static const double GAUSS_OFFSET = 0.28867513459481287;     /* sqrt(3) / 6 */
-static const double MAGNUS_COMMUTATOR = 0.14433756729740643; /* sqrt(3) / 12 */
+#define SQRT3_6 0.28867513459481287
+#define SQRT3_12 0.14433756729740643
+
+static const double GAUSS_OFFSET = SQRT3_6;
+static const double MAGNUS_COMMUTATOR = SQRT3_12;
 
 static void quat_mul(const double *a, const double *b, double *out)
 {
@@ -78,7 +81,8 @@ static void exp_rotvec(double tx, double ty, double tz, double *q)
 /* integrator.magnus4_weights for starts 1 (a[0], b[0]) and 2 (a[1], b[1]) of a window h0, h1,
  * h2 apart; the Lagrange denominators are shared by the two steps (the scalar form of
  * point_loop; the SSE2 form repeats it lane by lane). */
-static inline void magnus4_weights(double h0, double h1, double h2, double a[2][4], double b[2][4])
+static inline void magnus4_weights(double h0, double h1, double h2, double a[2][4],
+                                   double b[2][4])
 {
     double h01 = h0 + h1, h12 = h1 + h2;
     double span = h01 + h2;
@@ -164,6 +168,8 @@ static int parse_batch(PyObject *args, Py_buffer buf[4], Py_ssize_t lead, Py_ssi
  *   of a sample share the window's rates: their rotation vectors and exponentials are computed
  *   side by side, POINT_LAG samples ahead of the products (so the loop body holds independent
  *   work beside the dependency chain of the attitude); each sample's rates are broadcast once.
+ *   New spacings (non-uniform stamps) give the Magnus weights of both steps in the two lanes
+ *   too.
  * - A quaternion is a pair of vectors (w, x), (y, z); the product a (x) b takes a as
  *   broadcast components with the signs of quat_mul, b as (b0, b1), (b1, b0), (b2, b3),
  *   (b3, b2). The committed attitude after sample k is the left factor of two products: the
@@ -174,8 +180,7 @@ static int parse_batch(PyObject *args, Py_buffer buf[4], Py_ssize_t lead, Py_ssi
 static const union { double d[2]; __m128d v; } vec_const[] = {
     {VEC2(SMALL_ANGLE * SMALL_ANGLE)}, {VEC2(0.5)}, {VEC2(1.0)}, {VEC2(1.0 / 3840.0)},
     {VEC2(1.0 / 48.0)}, {VEC2(1.0 / 384.0)}, {VEC2(0.125)}, {VEC2(1.5)}, {{-0.0, 0.0}},
-    {{0.0, -0.0}}, {{-1.0, 1.0}}, {VEC2(NS_PER_S)}, {VEC2(0.28867513459481287)},
-    {VEC2(0.14433756729740643)},
+    {{0.0, -0.0}}, {{-1.0, 1.0}}, {VEC2(NS_PER_S)}, {VEC2(SQRT3_6)}, {VEC2(SQRT3_12)},
 };
 #undef VEC2
 #define VEC_SMALL2 vec_const[0].v
@@ -433,13 +438,11 @@ static int point_loop(const int64_t *t, const double *r, double *q, double *out,
      * is then free for the operands of k + POINT_LAG */
     Py_ssize_t k = 0;
     for (; k + POINT_LAG < n; k++) {
-        products_of(&qwx, &qyz, &ring[SLOT(k)], &ring[SLOT(k + 1)],
-                    out + 4 * k);
+        products_of(&qwx, &qyz, &ring[SLOT(k)], &ring[SLOT(k + 1)], out + 4 * k);
         operands_of(&ps, t, r, k + POINT_LAG, &ring[SLOT(k)]);
     }
     for (; k + 1 < n; k++)
-        products_of(&qwx, &qyz, &ring[SLOT(k)], &ring[SLOT(k + 1)],
-                    out + 4 * k);
+        products_of(&qwx, &qyz, &ring[SLOT(k)], &ring[SLOT(k + 1)], out + 4 * k);
     products_of(&qwx, &qyz, &ring[SLOT(k)], NULL, out + 4 * k);
     _mm_storeu_pd(q, qwx);
     _mm_storeu_pd(q + 2, qyz);
