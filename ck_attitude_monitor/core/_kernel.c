@@ -160,8 +160,7 @@ static int parse_batch(PyObject *args, Py_buffer buf[4], Py_ssize_t lead, Py_ssi
 /*
  * Two-lane form of point_loop (SSE2, part of every x86-64). Every lane does the scalar
  * operations of the functions above in the same order, so the results are the scalar form's
- * bit for bit: a - b appears as a + (-b) and (-a) b as -(a b), which IEEE arithmetic rounds
- * identically; only the leading 0.0 + of the weighted sums is dropped (it could turn -0.0 into
+ * bit for bit; only the leading 0.0 + of the weighted sums is dropped (it could turn -0.0 into
  * +0.0, nothing else).
  *
  * - The committed step (interval 1, low lane) and the provisional step (interval 2, high lane)
@@ -170,17 +169,16 @@ static int parse_batch(PyObject *args, Py_buffer buf[4], Py_ssize_t lead, Py_ssi
  *   work beside the dependency chain of the attitude); each sample's rates are broadcast once.
  *   New spacings (non-uniform stamps) give the Magnus weights of both steps in the two lanes
  *   too.
- * - A quaternion is a pair of vectors (w, x), (y, z); the product a (x) b takes a as
- *   broadcast components with the signs of quat_mul, b as (b0, b1), (b1, b0), (b2, b3),
- *   (b3, b2). The committed attitude after sample k is the left factor of two products: the
- *   provisional attitude at k and the committed one after k + 1; its components are broadcast
- *   once for both, and the two products are renormalised together (one lane each).
+ * - The committed attitude after sample k is the left factor of two products: the provisional
+ *   attitude at k and the committed attitude after k + 1. Both are computed side by side (low
+ *   and high lane, component by component), with the committed attitude's components
+ *   broadcast, and renormalised together.
  */
 #define VEC2(x) {(x), (x)}
 static const union { double d[2]; __m128d v; } vec_const[] = {
     {VEC2(SMALL_ANGLE * SMALL_ANGLE)}, {VEC2(0.5)}, {VEC2(1.0)}, {VEC2(1.0 / 3840.0)},
-    {VEC2(1.0 / 48.0)}, {VEC2(1.0 / 384.0)}, {VEC2(0.125)}, {VEC2(1.5)}, {{-0.0, 0.0}},
-    {{0.0, -0.0}}, {{-1.0, 1.0}}, {VEC2(NS_PER_S)}, {VEC2(SQRT3_6)}, {VEC2(SQRT3_12)},
+    {VEC2(1.0 / 48.0)}, {VEC2(1.0 / 384.0)}, {VEC2(0.125)}, {VEC2(1.5)}, {{-1.0, 1.0}},
+    {VEC2(NS_PER_S)}, {VEC2(SQRT3_6)}, {VEC2(SQRT3_12)},
 };
 #undef VEC2
 #define VEC_SMALL2 vec_const[0].v
@@ -191,79 +189,15 @@ static const union { double d[2]; __m128d v; } vec_const[] = {
 #define TAYLOR_C4 vec_const[5].v
 #define TAYLOR_C2 vec_const[6].v
 #define VEC_THREE_HALVES vec_const[7].v
-#define SIGN_LO vec_const[8].v                /* xor: negate the low lane */
-#define SIGN_HI vec_const[9].v
-#define SIGN_ONES vec_const[10].v             /* the numerators of magnus4_weights' inverses */
-#define VEC_NS_PER_S vec_const[11].v
-#define VEC_GAUSS_OFFSET vec_const[12].v      /* GAUSS_OFFSET, MAGNUS_COMMUTATOR */
-#define VEC_COMMUTATOR vec_const[13].v
+#define SIGN_ONES vec_const[8].v              /* the numerators of magnus4_weights' inverses */
+#define VEC_NS_PER_S vec_const[9].v
+#define VEC_GAUSS_OFFSET vec_const[10].v      /* GAUSS_OFFSET, MAGNUS_COMMUTATOR */
+#define VEC_COMMUTATOR vec_const[11].v
 #define GAUSS_NODE(i) ((i) == 0 ? _mm_sub_pd(VEC_HALF, VEC_GAUSS_OFFSET) \
                        : _mm_add_pd(VEC_HALF, VEC_GAUSS_OFFSET))
 
 #define POINT_LAG 8        /* samples the exponentials run ahead of the products (power of 2) */
 #define SLOT(j) ((j) & (POINT_LAG - 1))
-
-/* The right factor b of a product: (b0, b1), (b1, b0), (b2, b3), (b3, b2). */
-typedef struct {
-    __m128d b01, b10, b23, b32;
-} quat_right;
-
-/* The left factor a of a product, broadcast with the signs of quat_mul: (a0, a0), (-a1, a1),
- * (-a2, a2), (a2, -a2), (a3, a3). */
-typedef struct {
-    __m128d a0, a1s, a2s, a2t, a3;
-} quat_left;
-
-ALWAYS_INLINE void quat_left_of(__m128d wx, __m128d yz, quat_left *a)
-{
-    __m128d a2 = _mm_unpacklo_pd(yz, yz);
-    a->a0 = _mm_unpacklo_pd(wx, wx);
-    a->a1s = _mm_xor_pd(_mm_unpackhi_pd(wx, wx), SIGN_LO);
-    a->a2s = _mm_xor_pd(a2, SIGN_LO);
-    a->a2t = _mm_xor_pd(a2, SIGN_HI);
-    a->a3 = _mm_unpackhi_pd(yz, yz);
-}
-
-/* quat_mul(a, b), the sums in quat_mul's order: w = ((a0 b0 - a1 b1) - a2 b2) - a3 b3, ... */
-ALWAYS_INLINE void quat_mul_pair(const quat_left *a, const quat_right *b, __m128d *wx,
-                                 __m128d *yz)
-{
-    __m128d u = _mm_add_pd(_mm_mul_pd(a->a0, b->b01), _mm_mul_pd(a->a1s, b->b10));
-    __m128d v = _mm_add_pd(_mm_mul_pd(a->a0, b->b23), _mm_mul_pd(a->a1s, b->b32));
-    u = _mm_add_pd(u, _mm_mul_pd(a->a2s, b->b23));
-    v = _mm_add_pd(v, _mm_mul_pd(a->a2t, b->b01));
-    *wx = _mm_sub_pd(u, _mm_mul_pd(a->a3, b->b32));
-    *yz = _mm_add_pd(v, _mm_mul_pd(a->a3, b->b10));
-}
-
-/* renormalize on one quaternion (wx, yz): n = ((w w + x x) + y y) + z z, times 1.5 - n / 2. */
-ALWAYS_INLINE void renormalize_pair(__m128d *wx, __m128d *yz)
-{
-    __m128d t = _mm_mul_pd(*wx, *wx), u = _mm_mul_pd(*yz, *yz);
-    __m128d n = _mm_add_sd(t, _mm_unpackhi_pd(t, t));
-    n = _mm_add_sd(n, u);
-    n = _mm_add_sd(n, _mm_unpackhi_pd(u, u));
-    __m128d s = _mm_sub_sd(VEC_THREE_HALVES, _mm_mul_sd(VEC_HALF, n));
-    s = _mm_unpacklo_pd(s, s);
-    *wx = _mm_mul_pd(*wx, s);
-    *yz = _mm_mul_pd(*yz, s);
-}
-
-/* renormalize on two quaternions at once, p in the low lane, c in the high lane. */
-ALWAYS_INLINE void renormalize_two(__m128d *pwx, __m128d *pyz, __m128d *cwx, __m128d *cyz)
-{
-    __m128d tp = _mm_mul_pd(*pwx, *pwx), up = _mm_mul_pd(*pyz, *pyz);
-    __m128d tc = _mm_mul_pd(*cwx, *cwx), uc = _mm_mul_pd(*cyz, *cyz);
-    __m128d n = _mm_add_pd(_mm_unpacklo_pd(tp, tc), _mm_unpackhi_pd(tp, tc));
-    n = _mm_add_pd(n, _mm_unpacklo_pd(up, uc));
-    n = _mm_add_pd(n, _mm_unpackhi_pd(up, uc));
-    __m128d s = _mm_sub_pd(VEC_THREE_HALVES, _mm_mul_pd(VEC_HALF, n));
-    __m128d sp = _mm_unpacklo_pd(s, s), sc = _mm_unpackhi_pd(s, s);
-    *pwx = _mm_mul_pd(*pwx, sp);
-    *pyz = _mm_mul_pd(*pyz, sp);
-    *cwx = _mm_mul_pd(*cwx, sc);
-    *cyz = _mm_mul_pd(*cyz, sc);
-}
 
 /* magnus4_weights of the spacings d0, d1, d2 (ns), start 1 in the low lanes and start 2 in the
  * high lanes of wa, wb: the scalar function's operations lane by lane. */
@@ -307,9 +241,10 @@ static void magnus4_weights_pair(int64_t d0, int64_t d1, int64_t d2, __m128d wa[
     }
 }
 
-/* The exponentials of one sample's steps: [0] committed (interval 1), [1] provisional. */
+/* The exponentials of one sample's steps, component by component (c, x, y, z): the committed
+ * step (interval 1) in the low lanes, the provisional one (interval 2) in the high lanes. */
 typedef struct {
-    quat_right step[2];
+    __m128d q[4];
 } point_operands;
 
 /* State of the operand pipeline: the Magnus weights of both steps as lane pairs (kept while
@@ -385,40 +320,38 @@ ALWAYS_INLINE void operands_of(point_state *ps, const int64_t *t, const double *
         dy = _mm_set_pd(hi[2], lo[2]);
         dz = _mm_set_pd(hi[3], lo[3]);
     }
-    op->step[0].b01 = _mm_unpacklo_pd(c, dx);
-    op->step[0].b10 = _mm_unpacklo_pd(dx, c);
-    op->step[0].b23 = _mm_unpacklo_pd(dy, dz);
-    op->step[0].b32 = _mm_unpacklo_pd(dz, dy);
-    op->step[1].b01 = _mm_unpackhi_pd(c, dx);
-    op->step[1].b10 = _mm_unpackhi_pd(dx, c);
-    op->step[1].b23 = _mm_unpackhi_pd(dy, dz);
-    op->step[1].b32 = _mm_unpackhi_pd(dz, dy);
+    op->q[0] = c;
+    op->q[1] = dx;
+    op->q[2] = dy;
+    op->q[3] = dz;
 }
 
-/* Sample k of the product chain. On entry (qwx, qyz) is the committed attitude after k: the
- * left factor of the provisional attitude at k (cur's step 1, written to o) and, unless k is
- * the last sample, of the committed attitude after k + 1 (next's step 0), which replaces it. */
-ALWAYS_INLINE void products_of(__m128d *qwx, __m128d *qyz, const point_operands *cur,
-                               const point_operands *next, double *o)
+/* quat_mul(a, b) then renormalize, in both lanes: a broadcast (a0, a0), ..., (a3, a3), b and
+ * the result component by component. */
+ALWAYS_INLINE void quat_mul_renormalize(const __m128d a[4], const __m128d b[4], __m128d q[4])
 {
-    quat_left a;
-    __m128d pwx, pyz;
-    quat_left_of(*qwx, *qyz, &a);
-    quat_mul_pair(&a, &cur->step[1], &pwx, &pyz);            /* provisional at k */
-    if (next) {
-        quat_mul_pair(&a, &next->step[0], qwx, qyz);         /* committed after k + 1 */
-        renormalize_two(&pwx, &pyz, qwx, qyz);
-    } else {
-        renormalize_pair(&pwx, &pyz);
-    }
-    _mm_storeu_pd(o, pwx);
-    _mm_storeu_pd(o + 2, pyz);
+    __m128d w = _mm_sub_pd(_mm_sub_pd(_mm_sub_pd(_mm_mul_pd(a[0], b[0]), _mm_mul_pd(a[1], b[1])),
+                                      _mm_mul_pd(a[2], b[2])), _mm_mul_pd(a[3], b[3]));
+    __m128d x = _mm_sub_pd(_mm_add_pd(_mm_add_pd(_mm_mul_pd(a[0], b[1]), _mm_mul_pd(a[1], b[0])),
+                                      _mm_mul_pd(a[2], b[3])), _mm_mul_pd(a[3], b[2]));
+    __m128d y = _mm_add_pd(_mm_add_pd(_mm_sub_pd(_mm_mul_pd(a[0], b[2]), _mm_mul_pd(a[1], b[3])),
+                                      _mm_mul_pd(a[2], b[0])), _mm_mul_pd(a[3], b[1]));
+    __m128d z = _mm_add_pd(_mm_sub_pd(_mm_add_pd(_mm_mul_pd(a[0], b[3]), _mm_mul_pd(a[1], b[2])),
+                                      _mm_mul_pd(a[2], b[1])), _mm_mul_pd(a[3], b[0]));
+    __m128d n = _mm_add_pd(_mm_add_pd(_mm_add_pd(_mm_mul_pd(w, w), _mm_mul_pd(x, x)),
+                                      _mm_mul_pd(y, y)), _mm_mul_pd(z, z));
+    __m128d s = _mm_sub_pd(VEC_THREE_HALVES, _mm_mul_pd(VEC_HALF, n));
+    q[0] = _mm_mul_pd(w, s);
+    q[1] = _mm_mul_pd(x, s);
+    q[2] = _mm_mul_pd(y, s);
+    q[3] = _mm_mul_pd(z, s);
 }
 
 static int point_loop(const int64_t *t, const double *r, double *q, double *out, Py_ssize_t n)
 {
     point_state ps;
     point_operands ring[POINT_LAG];     /* sample j at ring[SLOT(j)] */
+    __m128d a[4], b[4], p[4];
     if (n <= 0)
         return 1;
     ps.have = 0;
@@ -428,24 +361,36 @@ static int point_loop(const int64_t *t, const double *r, double *q, double *out,
     Py_ssize_t lead = n < POINT_LAG ? n : POINT_LAG;
     for (Py_ssize_t k = 0; k < lead; k++)
         operands_of(&ps, t, r, k, &ring[k]);
-    /* the committed attitude after sample 0 */
-    quat_left a;
-    __m128d qwx, qyz;
-    quat_left_of(_mm_loadu_pd(q), _mm_loadu_pd(q + 2), &a);
-    quat_mul_pair(&a, &ring[0].step[0], &qwx, &qyz);
-    renormalize_pair(&qwx, &qyz);
-    /* sample k: the provisional attitude at k, the committed one after k + 1; the slot of k
-     * is then free for the operands of k + POINT_LAG */
-    Py_ssize_t k = 0;
-    for (; k + POINT_LAG < n; k++) {
-        products_of(&qwx, &qyz, &ring[SLOT(k)], &ring[SLOT(k + 1)], out + 4 * k);
-        operands_of(&ps, t, r, k + POINT_LAG, &ring[SLOT(k)]);
+    /* a: the committed attitude after sample k, broadcast; first k = 0 */
+    for (int i = 0; i < 4; i++) {
+        a[i] = _mm_load1_pd(q + i);
+        b[i] = _mm_unpacklo_pd(ring[0].q[i], ring[0].q[i]);
     }
-    for (; k + 1 < n; k++)
-        products_of(&qwx, &qyz, &ring[SLOT(k)], &ring[SLOT(k + 1)], out + 4 * k);
-    products_of(&qwx, &qyz, &ring[SLOT(k)], NULL, out + 4 * k);
-    _mm_storeu_pd(q, qwx);
-    _mm_storeu_pd(q + 2, qyz);
+    quat_mul_renormalize(a, b, p);
+    for (int i = 0; i < 4; i++)
+        a[i] = _mm_unpackhi_pd(p[i], p[i]);
+    /* sample k: the provisional attitude at k (low lanes) and the committed one after k + 1
+     * (high lanes); the slot of k is then free for the operands of k + POINT_LAG */
+    Py_ssize_t k = 0;
+    for (; k + 1 < n; k++) {
+        const point_operands *cur = &ring[SLOT(k)], *next = &ring[SLOT(k + 1)];
+        for (int i = 0; i < 4; i++)
+            b[i] = _mm_shuffle_pd(cur->q[i], next->q[i], 1);
+        quat_mul_renormalize(a, b, p);
+        _mm_storeu_pd(out + 4 * k, _mm_unpacklo_pd(p[0], p[1]));
+        _mm_storeu_pd(out + 4 * k + 2, _mm_unpacklo_pd(p[2], p[3]));
+        for (int i = 0; i < 4; i++)
+            a[i] = _mm_unpackhi_pd(p[i], p[i]);
+        if (k + POINT_LAG < n)
+            operands_of(&ps, t, r, k + POINT_LAG, &ring[SLOT(k)]);
+    }
+    for (int i = 0; i < 4; i++)                 /* the last sample: provisional only */
+        b[i] = _mm_unpackhi_pd(ring[SLOT(k)].q[i], ring[SLOT(k)].q[i]);
+    quat_mul_renormalize(a, b, p);
+    _mm_storeu_pd(out + 4 * k, _mm_unpacklo_pd(p[0], p[1]));
+    _mm_storeu_pd(out + 4 * k + 2, _mm_unpacklo_pd(p[2], p[3]));
+    _mm_storeu_pd(q, _mm_unpacklo_pd(a[0], a[1]));
+    _mm_storeu_pd(q + 2, _mm_unpacklo_pd(a[2], a[3]));
     return ps.rising;
 }
 #else
