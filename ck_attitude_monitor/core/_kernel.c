@@ -347,6 +347,9 @@ ALWAYS_INLINE void quat_mul_renormalize(const __m128d a[4], const __m128d b[4], 
     q[3] = _mm_mul_pd(z, s);
 }
 
+/* The four components of a vector pair, one vector per component. */
+#define MAP4(v, f) do { (v)[0] = f(0); (v)[1] = f(1); (v)[2] = f(2); (v)[3] = f(3); } while (0)
+
 static int point_loop(const int64_t *t, const double *r, double *q, double *out, Py_ssize_t n)
 {
     point_state ps;
@@ -362,35 +365,39 @@ static int point_loop(const int64_t *t, const double *r, double *q, double *out,
     for (Py_ssize_t k = 0; k < lead; k++)
         operands_of(&ps, t, r, k, &ring[k]);
     /* a: the committed attitude after sample k, broadcast; first k = 0 */
-    for (int i = 0; i < 4; i++) {
-        a[i] = _mm_load1_pd(q + i);
-        b[i] = _mm_unpacklo_pd(ring[0].q[i], ring[0].q[i]);
-    }
+#define LOAD_Q(i) _mm_load1_pd(q + (i))
+#define FIRST_COMMIT(i) _mm_unpacklo_pd(ring[0].q[i], ring[0].q[i])
+#define PAIRED(i) _mm_shuffle_pd(cur->q[i], next->q[i], 1)
+#define LAST_PROVISIONAL(i) _mm_unpackhi_pd(ring[SLOT(k)].q[i], ring[SLOT(k)].q[i])
+#define HIGH_LANE(i) _mm_unpackhi_pd(p[i], p[i])
+    MAP4(a, LOAD_Q);
+    MAP4(b, FIRST_COMMIT);
     quat_mul_renormalize(a, b, p);
-    for (int i = 0; i < 4; i++)
-        a[i] = _mm_unpackhi_pd(p[i], p[i]);
+    MAP4(a, HIGH_LANE);
     /* sample k: the provisional attitude at k (low lanes) and the committed one after k + 1
      * (high lanes); the slot of k is then free for the operands of k + POINT_LAG */
     Py_ssize_t k = 0;
     for (; k + 1 < n; k++) {
         const point_operands *cur = &ring[SLOT(k)], *next = &ring[SLOT(k + 1)];
-        for (int i = 0; i < 4; i++)
-            b[i] = _mm_shuffle_pd(cur->q[i], next->q[i], 1);
+        MAP4(b, PAIRED);
         quat_mul_renormalize(a, b, p);
         _mm_storeu_pd(out + 4 * k, _mm_unpacklo_pd(p[0], p[1]));
         _mm_storeu_pd(out + 4 * k + 2, _mm_unpacklo_pd(p[2], p[3]));
-        for (int i = 0; i < 4; i++)
-            a[i] = _mm_unpackhi_pd(p[i], p[i]);
+        MAP4(a, HIGH_LANE);
         if (k + POINT_LAG < n)
             operands_of(&ps, t, r, k + POINT_LAG, &ring[SLOT(k)]);
     }
-    for (int i = 0; i < 4; i++)                 /* the last sample: provisional only */
-        b[i] = _mm_unpackhi_pd(ring[SLOT(k)].q[i], ring[SLOT(k)].q[i]);
+    MAP4(b, LAST_PROVISIONAL);                  /* the last sample: provisional only */
     quat_mul_renormalize(a, b, p);
     _mm_storeu_pd(out + 4 * k, _mm_unpacklo_pd(p[0], p[1]));
     _mm_storeu_pd(out + 4 * k + 2, _mm_unpacklo_pd(p[2], p[3]));
     _mm_storeu_pd(q, _mm_unpacklo_pd(a[0], a[1]));
     _mm_storeu_pd(q + 2, _mm_unpacklo_pd(a[2], a[3]));
+#undef LOAD_Q
+#undef FIRST_COMMIT
+#undef PAIRED
+#undef LAST_PROVISIONAL
+#undef HIGH_LANE
     return ps.rising;
 }
 #else
