@@ -44,7 +44,6 @@ from ck_attitude_monitor.bagio import BagWriter, qos_profile  # noqa: E402
 from ck_attitude_monitor.core import budget as budget_kernel  # noqa: E402
 from ck_attitude_monitor.core import estimator as estimator_module  # noqa: E402
 from ck_attitude_monitor.core import integrator as integrator_module  # noqa: E402
-from ck_attitude_monitor.core import parallel  # noqa: E402
 from ck_attitude_monitor.core.estimator import AttitudeEstimator, EstimatorConfig  # noqa: E402
 from ck_attitude_monitor.core.integrator import AttitudeIntegrator  # noqa: E402
 from ck_attitude_monitor.offline import AnalysisOptions, analyze  # noqa: E402
@@ -262,18 +261,6 @@ def run_core_budget_outputs(inputs: tuple) -> int:
     return run_core_budget(inputs, shares=False)
 
 
-def one_thread(fn):
-    """Return ``fn`` run with the batch path on one thread (``CK_ATTITUDE_THREADS=1``)."""
-    def run(arg):
-        parallel.set_threads(1)
-        try:
-            return fn(arg)
-        finally:
-            parallel.set_threads(None)
-    run.__doc__ = f'{fn.__doc__} (one thread)'
-    return run
-
-
 CORE_ROWS['core, every budget term on + bound + covariance of every sample'] = (
     run_core_budget_outputs, False)
 CORE_ROWS['core, every budget term on + bound + covariance + shares of every sample'] = (
@@ -385,14 +372,12 @@ def budget_rows(args) -> dict:
                'date': time.strftime('%Y-%m-%dT%H:%M:%SZ', time.gmtime()),
                'cpu': cpu_model(), 'cores': os.cpu_count(), 'messages': args.messages,
                'compiled kernel': integrator_module._kernel is not None,
-               'compiled budget kernel': getattr(budget_kernel, '_ckernel', None) is not None,
-               'threads': parallel.threads()}
+               'compiled budget kernel': getattr(budget_kernel, '_ckernel', None) is not None}
     with tempfile.TemporaryDirectory(dir=os.environ.get('CK_BENCH_TMP')) as tmp:
         single = Path(tmp) / 'single'
         make_bag(single, args.messages, False)
         rows = [('analyze (single topic)', run_analyze),
-                ('analyze, every budget term on (single topic)', run_analyze_budget),
-                ('analyze, every budget term on, one thread', one_thread(run_analyze_budget))]
+                ('analyze, every budget term on (single topic)', run_analyze_budget)]
         for (name, _), r in zip(rows, timed_interleaved([(fn, single) for _, fn in rows],
                                                         args.repeat)):
             results[name] = r
@@ -402,8 +387,6 @@ def budget_rows(args) -> dict:
     cores = [('core (integrate + moments on arrays)', run_core),
              ('core, white, bound + covariance computed', run_core_outputs),
              ('core, every budget term on, bound + covariance computed', run_core_budget_outputs),
-             ('core, every budget term on, bound + covariance, one thread',
-              one_thread(run_core_budget_outputs)),
              ('core, every budget term on, bound + covariance + shares', run_core_budget)]
     for (name, _), r in zip(cores, timed_interleaved([(fn, inputs) for _, fn in cores],
                                                      args.repeat)):
@@ -429,7 +412,6 @@ def main(argv=None) -> int:
     if args.budget_rows:
         return budget_rows(args)
     results = {'stamp': stamp(), 'cpu': cpu_model(), 'cores': os.cpu_count(),
-               'threads': parallel.threads(),
                'messages': args.messages, 'naive_messages': args.naive_messages}
     with tempfile.TemporaryDirectory(dir=os.environ.get('CK_BENCH_TMP')) as tmp:
         tmp = Path(tmp)

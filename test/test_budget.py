@@ -11,8 +11,7 @@ import math
 
 from ck_attitude_monitor.bag.synth import GyroErrors, Stamps, TumblingMotion
 from ck_attitude_monitor.core import budget as budget_module, gchi
-from ck_attitude_monitor.core import estimator as estimator_module
-from ck_attitude_monitor.core import integrator as integrator_module, parallel
+from ck_attitude_monitor.core import integrator as integrator_module
 from ck_attitude_monitor.core.errors import ParameterError
 from ck_attitude_monitor.core.estimator import AttitudeEstimator, EstimatorConfig
 from ck_attitude_monitor.core.exact_law import maxwell_quantile
@@ -217,12 +216,16 @@ def test_budget_kernel_rejects_bad_arguments():
         k.step(np.zeros(size), 0.01, q, q, ('a', 0.0, 0.0))
     with pytest.raises(ValueError, match='sizes do not match'):
         k.bound(np.zeros(7), np.zeros((2, 6)), np.zeros(2))
-    with pytest.raises(ValueError, match='sizes do not match'):
-        k.batch(np.zeros(size), np.zeros(3), np.zeros(4), np.zeros((3, 4)), np.zeros((2, 3)),
+    st, q4 = np.arange(3, dtype=np.int64), np.zeros(4)
+    with pytest.raises(ValueError, match='sizes do not match'):       # rates: 2 rows, not 3
+        k.batch(np.zeros(size), st, -1, q4, np.zeros((3, 4)), np.zeros((2, 3)), None,
                 np.zeros((3, 6)), np.zeros((3, 5)))
-    with pytest.raises(ValueError, match='sizes do not match'):      # traces of the wrong size
-        k.batch(np.zeros(size), np.zeros(3), np.zeros(4), np.zeros((3, 4)), np.zeros((3, 3)),
+    with pytest.raises(ValueError, match='sizes do not match'):       # traces of the wrong size
+        k.batch(np.zeros(size), st, -1, q4, np.zeros((3, 4)), np.zeros((3, 3)), None,
                 np.zeros((3, 6)), np.zeros((3, 4)))
+    with pytest.raises(ValueError, match='sizes do not match'):       # the rate before: 2
+        k.batch(np.zeros(size), st, -1, q4, np.zeros((3, 4)), np.zeros((3, 3)), np.zeros(2),
+                np.zeros((3, 6)), None)
 
 
 @pytest.mark.parametrize('kernel', [True, False])
@@ -268,64 +271,6 @@ def test_batch_equals_streaming_across_runtime_changes_and_a_bias_prior(rng, bud
                 rows.append(part[:, [6, 7] + list(range(9, 24))])
         outs.append(np.vstack(rows))
     np.testing.assert_allclose(outs[1], outs[0], rtol=1e-12, atol=1e-15)
-
-
-def test_two_thread_pipeline_gives_the_one_thread_outputs_bit_for_bit(rng, monkeypatch):
-    """
-    Two threads give one thread's outputs, bit for bit, on a span long enough for the pipeline.
-
-    The budget of a chunk runs on the second thread while the integrator runs on the next;
-    bounds and covariances in two halves. The second thread did run (its jobs are counted).
-    """
-    n = 3 * estimator_module._PIPELINE_CHUNK + 123
-    stamps = 10**9 + np.cumsum(rng.integers(9 * MS // 10, 11 * MS // 10, n))
-    rates = rng.normal(0.0, 0.5, (n, 3))
-    jobs = []
-    real_worker = parallel.worker
-
-    class Counting:
-        def __init__(self, pool):
-            self.pool = pool
-
-        def submit(self, fn, *args):
-            jobs.append(fn)
-            return self.pool.submit(fn, *args)
-
-    def outputs(threads):
-        parallel.set_threads(threads)
-        est = AttitudeEstimator(EstimatorConfig(**ALL_ON))
-        r = est.add_samples(stamps, rates)
-        return np.column_stack([r.attitude, r.phi2, r.series_valid, r.bound_rad, r.covariance,
-                                r.budget]), est.prediction()
-
-    monkeypatch.setattr(parallel, 'worker',
-                        lambda: None if parallel.threads() < 2 else Counting(real_worker()))
-    try:
-        one, last_one = outputs(1)
-        assert jobs == []
-        two, last_two = outputs(2)
-    finally:
-        parallel.set_threads(None)
-    names = [getattr(fn, '__qualname__', '') for fn in jobs]
-    assert names.count('Budget.steps_summary') == 4             # the chunks
-    assert {'bound_iso_rows.<locals>.rows', 'covariance_rows.<locals>.rows'} <= set(names)
-    assert np.array_equal(two, one)
-    assert last_two == last_one
-
-
-def test_thread_setting_is_validated(monkeypatch):
-    monkeypatch.setenv(parallel.ENV, '3')
-    parallel.set_threads(None)
-    try:
-        with pytest.raises(ParameterError, match='CK_ATTITUDE_THREADS must be 1 or 2'):
-            parallel.threads()
-        monkeypatch.setenv(parallel.ENV, '1')
-        assert parallel.threads() == 1 and parallel.worker() is None
-        with pytest.raises(ParameterError, match='threads must be 1 or 2'):
-            parallel.set_threads(0)
-    finally:
-        monkeypatch.delenv(parallel.ENV)
-        parallel.set_threads(None)
 
 
 def run_changes(stamps, rates, batch):

@@ -497,57 +497,87 @@ static PyObject *py_summary(PyObject *self, PyObject *arg)
 }
 
 PyDoc_STRVAR(batch_doc,
-"batch(state, h, q_first, att, w, total, traces)\n\n"
-"n steps (Budget.steps_summary): h float64 (n,), q_first float64 (4,) the attitude before the\n"
-"first step, att float64 (n, 4) the attitude after each, w float64 (n, 3) mean rates; state\n"
-"updated in place; total float64 (n, 6) receives the six entries of the total covariance after\n"
-"each step, traces float64 (n, 5) (or None: not computed) each term's trace.");
+"batch(state, stamps, last_ns, q_first, att, w, prev, total, traces)\n\n"
+"n steps (Budget.steps_summary): stamps int64 (n,) the samples' stamps, last_ns the stamp\n"
+"before the first (each step h = (stamp - previous) / 1e9 s), q_first float64 (4,) the\n"
+"attitude before the first step, att float64 (n, 4) the attitude after each, w float64 (n, 3)\n"
+"the samples' rates, prev float64 (3,) the rate before the first sample (each step's rate is\n"
+"then the mean of its two ends, point-rate sensors) or None (the sample's rate, interval\n"
+"averages); state updated in place; total float64 (n, 6) receives the six entries of the\n"
+"total covariance after each step, traces float64 (n, 5) (or None: not computed) each term's\n"
+"trace.");
 
 static PyObject *py_batch(PyObject *self, PyObject *args)
 {
-    Py_buffer b[7];
-    PyObject *traces_obj;
+    Py_buffer b[9];
+    PyObject *prev_obj, *traces_obj;
+    long long last_ns;
     Py_ssize_t n;
-    int nbuf = 6;
+    int nbuf = 0, ok = 1;
     (void)self;
-    if (!PyArg_ParseTuple(args, "w*y*y*y*y*w*O", &b[0], &b[1], &b[2], &b[3], &b[4], &b[5],
-                          &traces_obj))
+    if (!PyArg_ParseTuple(args, "w*y*Ly*y*y*Ow*O", &b[0], &b[1], &last_ns, &b[2], &b[3], &b[4],
+                          &prev_obj, &b[5], &traces_obj))
         return NULL;
-    if (traces_obj != Py_None) {
-        if (PyObject_GetBuffer(traces_obj, &b[6], PyBUF_WRITABLE | PyBUF_C_CONTIGUOUS) < 0) {
-            for (int i = 0; i < 6; i++)
-                PyBuffer_Release(&b[i]);
-            return NULL;
-        }
-        nbuf = 7;
+    nbuf = 6;
+    if (prev_obj != Py_None) {
+        if (PyObject_GetBuffer(prev_obj, &b[nbuf], PyBUF_C_CONTIGUOUS) < 0)
+            ok = 0;
+        else
+            nbuf++;
     }
-    n = b[1].len / (Py_ssize_t)sizeof(double);
-    if (b[0].len != (Py_ssize_t)(STATE_SIZE * sizeof(double))
-            || b[2].len != (Py_ssize_t)(4 * sizeof(double))
-            || b[3].len != n * (Py_ssize_t)(4 * sizeof(double))
-            || b[4].len != n * (Py_ssize_t)(3 * sizeof(double))
-            || b[5].len != n * (Py_ssize_t)(6 * sizeof(double))
-            || (nbuf == 7 && b[6].len != n * (Py_ssize_t)(TERMS * sizeof(double)))) {
+    int prev_at = prev_obj != Py_None ? 6 : -1;
+    int traces_at = -1;
+    if (ok && traces_obj != Py_None) {
+        if (PyObject_GetBuffer(traces_obj, &b[nbuf], PyBUF_WRITABLE | PyBUF_C_CONTIGUOUS) < 0)
+            ok = 0;
+        else
+            traces_at = nbuf++;
+    }
+    n = b[1].len / (Py_ssize_t)sizeof(long long);
+    if (ok && (b[0].len != (Py_ssize_t)(STATE_SIZE * sizeof(double))
+               || b[1].len != n * (Py_ssize_t)sizeof(long long)
+               || b[2].len != (Py_ssize_t)(4 * sizeof(double))
+               || b[3].len != n * (Py_ssize_t)(4 * sizeof(double))
+               || b[4].len != n * (Py_ssize_t)(3 * sizeof(double))
+               || b[5].len != n * (Py_ssize_t)(6 * sizeof(double))
+               || (prev_at >= 0 && b[prev_at].len != (Py_ssize_t)(3 * sizeof(double)))
+               || (traces_at >= 0
+                   && b[traces_at].len != n * (Py_ssize_t)(TERMS * sizeof(double))))) {
+        PyErr_SetString(PyExc_ValueError, "budget kernel: array sizes do not match");
+        ok = 0;
+    }
+    if (!ok) {
         for (int i = 0; i < nbuf; i++)
             PyBuffer_Release(&b[i]);
-        PyErr_SetString(PyExc_ValueError, "budget kernel: array sizes do not match");
         return NULL;
     }
     Py_BEGIN_ALLOW_THREADS
     double *s = (double *)b[0].buf;
-    const double *h = (const double *)b[1].buf, *att = (const double *)b[3].buf;
-    const double *w = (const double *)b[4].buf;
+    const long long *st = (const long long *)b[1].buf;
+    const double *att = (const double *)b[3].buf, *w = (const double *)b[4].buf;
+    const double *prev = prev_at >= 0 ? (const double *)b[prev_at].buf : NULL;
     double *total = (double *)b[5].buf;
-    double *traces = nbuf == 7 ? (double *)b[6].buf : NULL;
+    double *traces = traces_at >= 0 ? (double *)b[traces_at].buf : NULL;
     double local[STATE_SIZE];                /* a private copy: no aliasing with the outputs */
     double c[2][9];                          /* C at the step's ends; the end is reused */
     Weights wt = {NAN, 0.0, 0.0, 0.0};
+    long long before = last_ns;
     memcpy(local, s, sizeof(local));
     rotation((const double *)b[2].buf, c[0]);
     for (Py_ssize_t k = 0; k < n; k++) {
         double *c0 = c[k & 1], *c1 = c[(k + 1) & 1];
+        double h = (double)(st[k] - before) / 1e9;         /* np.diff(...) / NS_PER_S */
+        double mean[3];
+        const double *rate = w + 3 * k;
+        if (prev != NULL) {                                 /* estimator._mean_rates_of */
+            const double *p = k ? w + 3 * (k - 1) : prev;
+            for (int i = 0; i < 3; i++)
+                mean[i] = (p[i] + rate[i]) * 0.5;
+            rate = mean;
+        }
+        before = st[k];
         rotation(att + 4 * k, c1);
-        step_c(local, h[k], c0, c1, w + 3 * k, &wt);
+        step_c(local, h, c0, c1, rate, &wt);
         memcpy(total + 6 * k, local + S_SIGMA, 6 * sizeof(double));
         if (traces != NULL)
             traces_now(local, traces + TERMS * k);

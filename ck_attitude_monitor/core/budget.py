@@ -46,10 +46,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 import math
+from typing import Callable, Optional
 
 import numpy as np
 
-from . import parallel
+from .conventions import NS_PER_S
 from .errors import ParameterError
 
 try:       # the compiled accumulators (_budget.c, built by setup.py): the same steps in C
@@ -468,6 +469,18 @@ def _with_half(x: list, c: list, wd: list) -> list:
     return [x[k] + half[k % 3] * c[k] for k in range(9)]
 
 
+def mean_rates(w: np.ndarray, prev: Optional[tuple]) -> np.ndarray:
+    """Each step's rate: the mean of its two samples (``prev`` the one before), or ``w``."""
+    if prev is None:
+        return w
+    out = np.empty_like(w)
+    out[0] = prev
+    out[1:] = w[:-1]
+    out += w
+    out *= 0.5
+    return out
+
+
 def _dot9(a: list, b: list):
     """Frobenius product of two 3x3 component lists."""
     return (a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3] + a[4] * b[4]
@@ -615,35 +628,44 @@ class Budget:
             term.advance(h, c, w)
         self.sigma = [s + d for s, d in zip(self.sigma, _sym_product(c, _with_half(x, c, wd)))]
 
-    def steps_summary(self, h: np.ndarray, q_first: tuple, att: np.ndarray,
-                      w: np.ndarray) -> tuple:
+    def steps_summary(self, stamps: np.ndarray, last_ns: int, q_first: tuple, att: np.ndarray,
+                      w: np.ndarray, prev: Optional[tuple]) -> Callable[[], tuple]:
         """
-        Advance over n steps; return the total ``(n, 6)`` and a function giving the traces.
+        Run n steps; return a function that gives the total ``(n, 6)`` and the traces' function.
 
-        ``q_first`` is the attitude before the first step, ``att`` ``(n, 4)`` the attitudes
-        after each, ``w`` ``(n, 3)`` the steps' mean rates. The function returns each term's
-        trace after each step ``(n, 5)``, in the order of ``TERMS[1:]`` (0 for a term not
-        engaged), frozen traces included; the compiled path computes them only when it is
-        called, by running the steps again from the state before them.
+        ``stamps`` int64 ``(n,)`` (each step from the stamp before, ``last_ns`` for the first),
+        ``q_first`` the attitude before the first step, ``att`` ``(n, 4)`` the attitudes after
+        each, ``w`` ``(n, 3)`` the samples' rates and ``prev`` the rate before the first: each
+        step's rate is the mean of its ends (:func:`mean_rates`), or the sample's when ``prev``
+        is None. The traces' function returns each term's trace after each step ``(n, 5)``, in
+        the order of ``TERMS[1:]`` (0 for a term not engaged), frozen traces included; the
+        compiled path computes them only when it is called, by running the steps again from the
+        state before them.
         """
-        n = len(h)
+        n = len(stamps)
         if not self.terms:
             frozen = [self.frozen[name] for name in TERMS[1:]]
-            return np.tile(self.sigma, (n, 1)), lambda: np.tile(frozen, (n, 1))
+            result = (np.tile(self.sigma, (n, 1)), lambda: np.tile(frozen, (n, 1)))
+            return lambda: result
         if self._state is None:
-            traces, total = self._steps_numpy(h, np.vstack([q_first, att[:-1]]), att, w)
-            return total, lambda: traces
-        args = (np.ascontiguousarray(h, dtype=float), np.array(q_first, dtype=float),
-                np.ascontiguousarray(att), np.array(w, dtype=float, order='C'))
+            h = np.diff(stamps, prepend=last_ns) / NS_PER_S
+            traces, total = self._steps_numpy(h, np.vstack([q_first, att[:-1]]), att,
+                                              mean_rates(w, prev))
+            result = (total, lambda: traces)
+            return lambda: result
+        args = (np.ascontiguousarray(stamps, dtype=np.int64), int(last_ns),
+                np.array(q_first, dtype=float), np.ascontiguousarray(att, dtype=float),
+                np.array(w, dtype=float, order='C'),
+                None if prev is None else np.array(prev, dtype=float))
         start = self._state.copy()
         total = np.empty((n, 6))
-        self._kernel.batch(self._state, *args, total, None)
 
         def traces() -> np.ndarray:
             out = np.empty((n, len(TERMS) - 1))
             self._kernel.batch(start.copy(), *args, np.empty((n, 6)), out)
             return out
-        return total, traces
+        self._kernel.batch(self._state, *args, total, None)
+        return lambda: (total, traces)
 
     def _steps_numpy(self, h, q_before, q_after, w) -> tuple:
         c0 = rotation_components(*q_before.T)
@@ -685,11 +707,8 @@ def covariance_rows(b6: np.ndarray, offset: np.ndarray, iso: np.ndarray) -> np.n
     if _ckernel is None:
         return (offset.reshape(1, 9) + iso[:, None] * _EYE9) + b6[:, _FULL_FROM6]
     out = np.empty((len(b6), 9))
-    b6, iso = np.ascontiguousarray(b6, dtype=float), np.ascontiguousarray(iso, dtype=float)
-
-    def rows(a: int, b: int) -> None:
-        _ckernel.cov9_iso(b6[a:b], offset, iso[a:b], out[a:b])
-    parallel.run_halves(rows, len(out))
+    _ckernel.cov9_iso(np.ascontiguousarray(b6, dtype=float), offset,
+                      np.ascontiguousarray(iso, dtype=float), out)
     return out
 
 

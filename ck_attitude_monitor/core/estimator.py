@@ -45,11 +45,11 @@ import copy
 from dataclasses import dataclass, field
 import enum
 import math
-from typing import NamedTuple, Optional
+from typing import Callable, NamedTuple, Optional
 
 import numpy as np
 
-from . import gchi, parallel
+from . import gchi
 from .bias_at_rest import BiasAtRest, BiasEstimate
 from .budget import (Budget, BudgetConfig, covariance_rows, full_from6, TERMS,
                      VALID_RMS_DEG)
@@ -229,7 +229,6 @@ class _Segment:
 _NO_BIAS = (0.0, 0.0, 0.0)
 _TENSOR_INDEX = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
 _EYE9 = np.eye(3).reshape(1, 9)
-_PIPELINE_CHUNK = 16384          # samples per hand-off between the integrator and the budget
 _FULL_FROM6 = np.array([0, 1, 2, 1, 3, 4, 2, 4, 5])     # six symmetric entries -> row-major 9
 _SIX_OF9 = np.array([0, 1, 2, 4, 5, 8])                 # row-major 9 -> the six entries
 _ZERO33 = np.zeros((3, 3))
@@ -692,14 +691,10 @@ class AttitudeEstimator:
             st, w = st_all[idx], rates[a:b][idx]
         q_first = self.integrator.attitude
         seg = self._segment
-        budget_sums = None
-        if self._model.uses_motion or self._budget.terms:
-            dt = np.diff(st, prepend=self._last_ns) / NS_PER_S
-        if self._budget.terms:
-            att, budget_sums = self._integrate_with_budget(st, w, dt, q_first)
-        else:
-            att = self.integrator.update_many(st, w)
+        att = self.integrator.update_many(st, w)
+        budget_sums = self._start_budget(st, w, q_first, att) if self._budget.terms else None
         if self._model.uses_motion:
+            dt = np.diff(st, prepend=self._last_ns) / NS_PER_S
             q_before = np.vstack([q_first, att[:-1]])
             cum_i2, cum_rot, cum_tensor = self._accumulate_many(seg, q_before, w, dt)
         else:
@@ -716,42 +711,16 @@ class AttitudeEstimator:
         return BatchResult(a + idx, st, att, m2, m4, phi2, valid, [bound], [covariance],
                            [shares])
 
-    def _integrate_with_budget(self, st: np.ndarray, w: np.ndarray, dt: np.ndarray,
-                               q_first: tuple) -> tuple:
+    def _start_budget(self, st: np.ndarray, w: np.ndarray, q_first: tuple,
+                      att: np.ndarray) -> Callable[[], tuple]:
         """
-        Integrate a span and run the budget over it: the attitudes, ``(total, traces)``.
+        Start the budget's steps over a span; return a function that gives ``(total, traces)``.
 
-        With a second thread (:mod:`.parallel`) in chunks: the budget of one chunk runs there
-        while this thread integrates the next (the same steps in the same order as in one go).
+        The steps run now; the traces (the shares) only when that function's are read.
         """
-        rates = self._mean_rates(w)
-        pool = parallel.worker() if len(st) >= 2 * _PIPELINE_CHUNK else None
-        if pool is None:
-            att = self.integrator.update_many(st, w)
-            return att, self._budget.steps_summary(dt, q_first, att, rates)
-        att = np.empty((len(st), 4))
-        jobs, before = [], q_first
-        try:
-            for a in range(0, len(st), _PIPELINE_CHUNK):
-                b = min(len(st), a + _PIPELINE_CHUNK)
-                att[a:b] = self.integrator.update_many(st[a:b], w[a:b])
-                jobs.append(pool.submit(self._budget.steps_summary, dt[a:b], before, att[a:b],
-                                        rates[a:b]))
-                before = att[b - 1]
-        finally:
-            parts = [job.result() for job in jobs]        # all finished before we go on
-        total = np.vstack([p[0] for p in parts])
-
-        def traces() -> np.ndarray:
-            return np.vstack([p[1]() for p in parts])
-        return att, (total, traces)
-
-    def _mean_rates(self, w: np.ndarray) -> np.ndarray:
-        """Vectorised :meth:`_mean_rate` for the samples of a span."""
-        if self.integrator.semantics is RateSemantics.INTERVAL or self._last_rate is None:
-            return w
-        prev = np.vstack([self._last_rate, w[:-1]])
-        return 0.5 * (prev + w)
+        interval = self.integrator.semantics is RateSemantics.INTERVAL
+        return self._budget.steps_summary(st, self._last_ns, q_first, att, w,
+                                          None if interval else self._last_rate)
 
     @staticmethod
     def _accumulate_many(seg: _Segment, q_before: np.ndarray, w: np.ndarray,
@@ -771,7 +740,8 @@ class AttitudeEstimator:
         return cum_i2, cum_rot, cum_tensor
 
     def _predict_arrays(self, st: np.ndarray, n_before: int, cum_i2: np.ndarray,
-                        cum_rot: list, cum_tensor: list, budget_sums: Optional[tuple]) -> tuple:
+                        cum_rot: list, cum_tensor: list,
+                        budget_sums: Optional[Callable[[], tuple]]) -> tuple:
         """Vectorised twin of :meth:`prediction` for the samples of one span."""
         cfg = self.config
         if cfg.noise_model == 'angle_white':         # T may follow the measured period
@@ -840,8 +810,9 @@ class AttitudeEstimator:
         white_covariance, white_iso = white
         if budget_sums is None:                        # frozen terms only: constant
             traces1, total1 = self._budget.summary()
-            budget_sums = (np.tile(total1, (len(st), 1)), lambda: np.tile(traces1, (len(st), 1)))
-        b6, traces = budget_sums
+            b6, traces = np.tile(total1, (len(st), 1)), lambda: np.tile(traces1, (len(st), 1))
+        else:
+            b6, traces = budget_sums()
         extra = b6[:, 0] + b6[:, 3] + b6[:, 5]
         total_phi2 = phi2 + extra
         valid = valid & (np.sqrt(np.maximum(extra, 0.0)) * RAD_TO_DEG <= VALID_RMS_DEG)

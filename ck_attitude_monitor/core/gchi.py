@@ -23,7 +23,6 @@ import math
 
 import numpy as np
 
-from . import parallel
 from .errors import ParameterError
 
 try:       # the per-sample bound in C (_budget.c, built by setup.py), the same arithmetic
@@ -238,11 +237,7 @@ def bound_from_cov_rows(p: float, c: np.ndarray) -> np.ndarray:
     if _ckernel is None:
         return bound_from_cov(p, c.T)
     out = np.empty(len(c))
-    table, c = table_for(p).table, np.ascontiguousarray(c, dtype=float)
-
-    def rows(a: int, b: int) -> None:
-        _ckernel.bound(table, c[a:b], out[a:b])
-    parallel.run_halves(rows, len(out))
+    _ckernel.bound(table_for(p).table, np.ascontiguousarray(c, dtype=float), out)
     return out
 
 
@@ -262,12 +257,8 @@ def bound_iso_rows(p: float, b6: np.ndarray, offset: np.ndarray, iso: np.ndarray
         white = offset.reshape(1, 9) + iso[:, None] * _EYE9
         return np.minimum(math.pi, bound_from_cov_rows(p, white[:, _SIX_OF9] + b6))
     out = np.empty(len(b6))
-    table = table_for(p).table
-    b6, iso = np.ascontiguousarray(b6, dtype=float), np.ascontiguousarray(iso, dtype=float)
-
-    def rows(a: int, b: int) -> None:
-        _ckernel.bound_iso(table, b6[a:b], offset, iso[a:b], out[a:b])
-    parallel.run_halves(rows, len(out))
+    _ckernel.bound_iso(table_for(p).table, np.ascontiguousarray(b6, dtype=float), offset,
+                       np.ascontiguousarray(iso, dtype=float), out)
     return out
 
 
