@@ -214,8 +214,13 @@ def test_budget_kernel_rejects_bad_arguments():
         k.step(np.zeros(size), 0.01, q, q, (0.0, 0.0))
     with pytest.raises(TypeError):
         k.step(np.zeros(size), 0.01, q, q, ('a', 0.0, 0.0))
+    with pytest.raises(ValueError, match='sizes do not match'):       # not a square table
+        k.bound_finish(np.zeros(7), np.zeros(2), np.zeros(2), np.zeros(2), np.zeros(2), True)
     with pytest.raises(ValueError, match='sizes do not match'):
-        k.bound(np.zeros(7), np.zeros((2, 6)), np.zeros(2))
+        k.bound_prep(np.zeros((2, 6)), np.zeros(9), np.zeros(2), np.zeros(2), np.zeros(2),
+                     np.zeros(3))
+    with pytest.raises(ValueError, match='sizes do not match'):
+        k.cov9_iso(np.zeros((2, 6)), np.zeros(8), np.zeros(2), np.zeros((2, 9)))
     st, q4 = np.arange(3, dtype=np.int64), np.zeros(4)
     with pytest.raises(ValueError, match='sizes do not match'):       # rates: 2 rows, not 3
         k.batch(np.zeros(size), st, -1, q4, np.zeros((3, 4)), np.zeros((2, 3)), None,

@@ -245,10 +245,11 @@ static void traces_now(const double *s, double *tr)
                               + dot9(s + S_MIS_G + 9, s + S_MIS_G + 9));
 }
 
-/* gchi.eigvalsh3 (closed form, same operations) then QuantileTable.lookup (bilinear). */
-static double bound_one(const double *table, int points, const double *cv)
+/* gchi.eigvalsh3 up to the angle (same operations): q, p and the clipped r of one matrix
+ * (six entries); the eigenvalues are then q + 2 p c and q - p (c + sqrt(3) sin) with
+ * c = cos(acos(r) / 3), which the caller takes from numpy's vectorised trigonometry. */
+static void prep_one(const double *cv, double *q_out, double *p_out, double *r_out)
 {
-    static const double SQRT3 = 1.7320508075688772;          /* math.sqrt(3.0) */
     double xx = cv[0], xy = cv[1], xz = cv[2], yy = cv[3], yz = cv[4], zz = cv[5];
     double q = (xx + yy + zz) / 3.0;
     double p1 = xy * xy + xz * xz + yz * yz;
@@ -257,8 +258,15 @@ static double bound_one(const double *table, int points, const double *cv)
     double safe = p > 0 ? p : 1.0;
     double det = (a * (b * d - yz * yz) - xy * (xy * d - yz * xz) + xz * (xy * yz - b * xz));
     double r = det / (2.0 * (safe * safe * safe));
-    r = r < -1.0 ? -1.0 : (r > 1.0 ? 1.0 : r);
-    double c = cos(acos(r) / 3.0);
+    *r_out = r < -1.0 ? -1.0 : (r > 1.0 ? 1.0 : r);          /* as np.clip: NaN stays NaN */
+    *q_out = q;
+    *p_out = p;
+}
+
+/* The rest of gchi.eigvalsh3 from c, then QuantileTable.lookup (bilinear): the bound. */
+static double finish_one(const double *table, int points, double q, double p, double c)
+{
+    static const double SQRT3 = 1.7320508075688772;          /* math.sqrt(3.0) */
     double sn = 1.0 - c * c;
     sn = sqrt(sn > 0.0 ? sn : 0.0);
     double e1 = q + 2.0 * p * c;
@@ -282,36 +290,10 @@ static double bound_one(const double *table, int points, const double *cv)
     return sqrt(e1 > 0.0 ? e1 : 0.0) * v;
 }
 
-PyDoc_STRVAR(bound_doc,
-"bound(table, cov, out)\n\n"
-"gchi.bound_from_cov: table float64 (m, m) of r_p / sqrt(l1) (QuantileTable.table), cov\n"
-"float64 (n, 6) the six entries of each covariance, out float64 (n,) the quantiles.");
-
-static PyObject *py_bound(PyObject *self, PyObject *args)
+static void release_all(Py_buffer *b, int count)
 {
-    Py_buffer b[3];
-    (void)self;
-    if (!PyArg_ParseTuple(args, "y*y*w*", &b[0], &b[1], &b[2]))
-        return NULL;
-    Py_ssize_t n = b[2].len / (Py_ssize_t)sizeof(double);
-    Py_ssize_t cells = b[0].len / (Py_ssize_t)sizeof(double);
-    int points = (int)(sqrt((double)cells) + 0.5);
-    if (points < 2 || (Py_ssize_t)points * points != cells
-            || b[1].len != n * (Py_ssize_t)(6 * sizeof(double))) {
-        for (int i = 0; i < 3; i++)
-            PyBuffer_Release(&b[i]);
-        PyErr_SetString(PyExc_ValueError, "budget kernel: array sizes do not match");
-        return NULL;
-    }
-    Py_BEGIN_ALLOW_THREADS
-    const double *table = (const double *)b[0].buf, *cov = (const double *)b[1].buf;
-    double *out = (double *)b[2].buf;
-    for (Py_ssize_t k = 0; k < n; k++)
-        out[k] = bound_one(table, points, cov + 6 * k);
-    Py_END_ALLOW_THREADS
-    for (int i = 0; i < 3; i++)
+    for (int i = 0; i < count; i++)
         PyBuffer_Release(&b[i]);
-    Py_RETURN_NONE;
 }
 
 /* the white part of the rate-white model: offset (row-major 9) + iso I, then + the budget */
@@ -319,24 +301,16 @@ static const double EYE9[9] = {1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0};
 static const int FULL_FROM6[9] = {0, 1, 2, 1, 3, 4, 2, 4, 5};
 static const int SIX_OF9[6] = {0, 1, 2, 4, 5, 8};
 
-/* Parse (b6 (n, 6), offset (9,), iso (n,), out (n, width)) and check their sizes. */
-static int parse_iso(PyObject *args, const char *format, Py_buffer *b, int count, int width,
-                     Py_ssize_t *n)
+/* Parse (b6 (n, 6), offset (9,), iso (n,), out (n, 9)) and check their sizes. */
+static int parse_iso(PyObject *args, Py_buffer *b, Py_ssize_t *n)
 {
-    int ok;
-    if (count == 5)
-        ok = PyArg_ParseTuple(args, format, &b[0], &b[1], &b[2], &b[3], &b[4]);
-    else
-        ok = PyArg_ParseTuple(args, format, &b[0], &b[1], &b[2], &b[3]);
-    if (!ok)
+    if (!PyArg_ParseTuple(args, "y*y*y*w*", &b[0], &b[1], &b[2], &b[3]))
         return 0;
-    Py_buffer *rows = b + count - 4;
-    *n = rows[2].len / (Py_ssize_t)sizeof(double);
-    if (rows[0].len != *n * (Py_ssize_t)(6 * sizeof(double))
-            || rows[1].len != (Py_ssize_t)(9 * sizeof(double))
-            || rows[3].len != *n * (Py_ssize_t)(width * sizeof(double))) {
-        for (int i = 0; i < count; i++)
-            PyBuffer_Release(&b[i]);
+    *n = b[2].len / (Py_ssize_t)sizeof(double);
+    if (b[0].len != *n * (Py_ssize_t)(6 * sizeof(double))
+            || b[1].len != (Py_ssize_t)(9 * sizeof(double))
+            || b[3].len != *n * (Py_ssize_t)(9 * sizeof(double))) {
+        release_all(b, 4);
         PyErr_SetString(PyExc_ValueError, "budget kernel: array sizes do not match");
         return 0;
     }
@@ -353,7 +327,7 @@ static PyObject *py_cov9_iso(PyObject *self, PyObject *args)
     Py_buffer b[4];
     Py_ssize_t n;
     (void)self;
-    if (!parse_iso(args, "y*y*y*w*", b, 4, 9, &n))
+    if (!parse_iso(args, b, &n))
         return NULL;
     Py_BEGIN_ALLOW_THREADS
     const double *b6 = (const double *)b[0].buf, *off = (const double *)b[1].buf;
@@ -368,39 +342,73 @@ static PyObject *py_cov9_iso(PyObject *self, PyObject *args)
     Py_RETURN_NONE;
 }
 
-PyDoc_STRVAR(bound_iso_doc,
-"bound_iso(table, b6, offset, iso, out)\n\n"
-"bound() of the covariances cov9_iso would give, at most pi: table as for bound(), out (n,).");
+PyDoc_STRVAR(bound_prep_doc,
+"bound_prep(b6, offset, iso, q, p, r)\n\n"
+"The first half of the bound of each row's (offset + iso I) + b6: b6 float64 (n, 6), offset\n"
+"float64 (9,) row-major, iso float64 (n,); writes q, p and the clipped r (each (n,)) of the\n"
+"closed-form eigenvalues (gchi.eigvalsh3).");
 
-static PyObject *py_bound_iso(PyObject *self, PyObject *args)
+static PyObject *py_bound_prep(PyObject *self, PyObject *args)
 {
-    Py_buffer b[5];
-    Py_ssize_t n;
+    Py_buffer b[6];
     (void)self;
-    if (!parse_iso(args, "y*y*y*y*w*", b, 5, 1, &n))
+    if (!PyArg_ParseTuple(args, "y*y*y*w*w*w*", &b[0], &b[1], &b[2], &b[3], &b[4], &b[5]))
         return NULL;
-    Py_ssize_t cells = b[0].len / (Py_ssize_t)sizeof(double);
-    int points = (int)(sqrt((double)cells) + 0.5);
-    if (points < 2 || (Py_ssize_t)points * points != cells) {
-        for (int i = 0; i < 5; i++)
-            PyBuffer_Release(&b[i]);
+    Py_ssize_t row = (Py_ssize_t)sizeof(double);
+    Py_ssize_t n = b[2].len / row;
+    if (b[0].len != 6 * n * row || b[1].len != 9 * row || b[3].len != n * row
+            || b[4].len != n * row || b[5].len != n * row) {
+        release_all(b, 6);
         PyErr_SetString(PyExc_ValueError, "budget kernel: array sizes do not match");
         return NULL;
     }
     Py_BEGIN_ALLOW_THREADS
-    const double *table = (const double *)b[0].buf, *b6 = (const double *)b[1].buf;
-    const double *off = (const double *)b[2].buf, *iso = (const double *)b[3].buf;
-    double *out = (double *)b[4].buf;
+    const double *b6 = (const double *)b[0].buf, *off = (const double *)b[1].buf;
+    const double *iso = (const double *)b[2].buf;
+    double *q = (double *)b[3].buf, *p = (double *)b[4].buf, *r = (double *)b[5].buf;
     for (Py_ssize_t k = 0; k < n; k++) {
         double cv[6];
         for (int m = 0; m < 6; m++)
             cv[m] = (off[SIX_OF9[m]] + iso[k] * EYE9[SIX_OF9[m]]) + b6[6 * k + m];
-        double v = bound_one(table, points, cv);
-        out[k] = v > M_PI ? M_PI : v;                        /* NaN stays NaN */
+        prep_one(cv, q + k, p + k, r + k);
     }
     Py_END_ALLOW_THREADS
-    for (int i = 0; i < 5; i++)
-        PyBuffer_Release(&b[i]);
+    release_all(b, 6);
+    Py_RETURN_NONE;
+}
+
+PyDoc_STRVAR(bound_finish_doc,
+"bound_finish(table, q, p, c, out, clip)\n\n"
+"The second half: from bound_prep's q, p and c = cos(acos(r) / 3) (each (n,)) the bounds\n"
+"into out (n,), with the table float64 (m, m) of r_p / sqrt(l1) (QuantileTable.table); at\n"
+"most pi when clip is true (NaN stays NaN).");
+
+static PyObject *py_bound_finish(PyObject *self, PyObject *args)
+{
+    Py_buffer b[5];
+    int clip;
+    (void)self;
+    if (!PyArg_ParseTuple(args, "y*y*y*y*w*p", &b[0], &b[1], &b[2], &b[3], &b[4], &clip))
+        return NULL;
+    Py_ssize_t row = (Py_ssize_t)sizeof(double);
+    Py_ssize_t n = b[4].len / row, cells = b[0].len / row;
+    int points = (int)(sqrt((double)cells) + 0.5);
+    if (points < 2 || (Py_ssize_t)points * points != cells || b[1].len != n * row
+            || b[2].len != n * row || b[3].len != n * row) {
+        release_all(b, 5);
+        PyErr_SetString(PyExc_ValueError, "budget kernel: array sizes do not match");
+        return NULL;
+    }
+    Py_BEGIN_ALLOW_THREADS
+    const double *table = (const double *)b[0].buf, *q = (const double *)b[1].buf;
+    const double *p = (const double *)b[2].buf, *c = (const double *)b[3].buf;
+    double *out = (double *)b[4].buf;
+    for (Py_ssize_t k = 0; k < n; k++) {
+        double v = finish_one(table, points, q[k], p[k], c[k]);
+        out[k] = clip && v > M_PI ? M_PI : v;                /* NaN stays NaN */
+    }
+    Py_END_ALLOW_THREADS
+    release_all(b, 5);
     Py_RETURN_NONE;
 }
 
@@ -593,8 +601,8 @@ static PyMethodDef methods[] = {
     {"step", (PyCFunction)(void (*)(void))py_step, METH_FASTCALL, step_doc},
     {"summary", py_summary, METH_O, summary_doc},
     {"batch", py_batch, METH_VARARGS, batch_doc},
-    {"bound", py_bound, METH_VARARGS, bound_doc},
-    {"bound_iso", py_bound_iso, METH_VARARGS, bound_iso_doc},
+    {"bound_prep", py_bound_prep, METH_VARARGS, bound_prep_doc},
+    {"bound_finish", py_bound_finish, METH_VARARGS, bound_finish_doc},
     {"cov9_iso", py_cov9_iso, METH_VARARGS, cov9_iso_doc},
     {NULL, NULL, 0, NULL},
 };

@@ -233,12 +233,10 @@ def bound_from_cov(p: float, c) -> np.ndarray:
 
 
 def bound_from_cov_rows(p: float, c: np.ndarray) -> np.ndarray:
-    """:func:`bound_from_cov` for covariances as rows ``(n, 6)`` (the compiled loop if built)."""
+    """:func:`bound_from_cov` for covariances as rows ``(n, 6)`` (the compiled loops if built)."""
     if _ckernel is None:
         return bound_from_cov(p, c.T)
-    out = np.empty(len(c))
-    _ckernel.bound(table_for(p).table, np.ascontiguousarray(c, dtype=float), out)
-    return out
+    return _compiled_bound(p, c, np.zeros(9), np.zeros(len(c)), False)
 
 
 _EYE9 = np.eye(3).reshape(1, 9)
@@ -250,15 +248,28 @@ def bound_iso_rows(p: float, b6: np.ndarray, offset: np.ndarray, iso: np.ndarray
     Bound (at most pi) of each row's ``(offset + iso I) + b6``: a white part plus the budget.
 
     ``b6`` ``(n, 6)`` six entries, ``offset`` row-major ``(9,)``, ``iso`` ``(n,)``; the compiled
-    loop if built, else numpy with the same arithmetic.
+    loops if built, else numpy with the same arithmetic.
     """
     offset = np.ascontiguousarray(offset, dtype=float).reshape(9)
     if _ckernel is None:
         white = offset.reshape(1, 9) + iso[:, None] * _EYE9
         return np.minimum(math.pi, bound_from_cov_rows(p, white[:, _SIX_OF9] + b6))
-    out = np.empty(len(b6))
-    _ckernel.bound_iso(table_for(p).table, np.ascontiguousarray(b6, dtype=float), offset,
-                       np.ascontiguousarray(iso, dtype=float), out)
+    return _compiled_bound(p, b6, offset, iso, True)
+
+
+def _compiled_bound(p: float, b6, offset, iso, clip: bool) -> np.ndarray:
+    """
+    Run the compiled bound: two loops around numpy's vectorised ``cos(acos(r) / 3)``.
+
+    (numpy's SIMD trigonometry is several times faster than libm's per element; the arithmetic
+    is :func:`eigvalsh3`'s, so the two paths agree to rounding.)
+    """
+    n = len(b6)
+    q, half, r, out = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
+    _ckernel.bound_prep(np.ascontiguousarray(b6, dtype=float), offset,
+                        np.ascontiguousarray(iso, dtype=float), q, half, r)
+    c = np.cos(np.arccos(r) / 3.0)
+    _ckernel.bound_finish(table_for(p).table, q, half, c, out, clip)
     return out
 
 
