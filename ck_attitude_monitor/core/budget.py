@@ -50,7 +50,7 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from .conventions import NS_PER_S
+from .conventions import NS_PER_S, RAD_TO_DEG
 from .errors import ParameterError
 
 try:       # the compiled accumulators (_budget.c, built by setup.py): the same steps in C
@@ -62,6 +62,8 @@ except ImportError:       # no compiler at install time: the Python/numpy path b
 TERMS = ('white', 'bias', 'random_walk', 'bias_instability', 'scale_factor', 'misalignment')
 #: the first-order budget is reported untrustworthy above this RMS of its error, deg
 VALID_RMS_DEG = 10.0
+#: the same limit on the budget's variance (trace), rad^2: the test both paths apply
+VALID_VARIANCE = (VALID_RMS_DEG / RAD_TO_DEG) ** 2
 _SPAN = 50.0               # largest decay exponent inside one block of the batch scan
 _SERIES_BETA = 0.1         # below: beta - 1 + e^-beta by its Taylor series
 _OFFDIAG = tuple((i, j) for i in range(3) for j in range(3) if i != j)

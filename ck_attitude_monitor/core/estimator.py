@@ -52,7 +52,7 @@ import numpy as np
 from . import gchi
 from .bias_at_rest import BiasAtRest, BiasEstimate
 from .budget import (Budget, BudgetConfig, covariance_rows, full_from6, TERMS,
-                     VALID_RMS_DEG)
+                     VALID_RMS_DEG, VALID_VARIANCE)
 from .conventions import NS_PER_S, RAD_TO_DEG
 from .errors import ParameterError
 from .integrator import AttitudeIntegrator, RateSemantics
@@ -813,9 +813,10 @@ class AttitudeEstimator:
             b6, traces = np.tile(total1, (len(st), 1)), lambda: np.tile(traces1, (len(st), 1))
         else:
             b6, traces = budget_sums()
-        extra = b6[:, 0] + b6[:, 3] + b6[:, 5]
+        extra = b6[:, 0] + b6[:, 3]
+        extra += b6[:, 5]
         total_phi2 = phi2 + extra
-        valid = valid & (np.sqrt(np.maximum(extra, 0.0)) * RAD_TO_DEG <= VALID_RMS_DEG)
+        valid &= extra <= VALID_VARIANCE
         probability = self.config.bound_probability
         gap = bool(self._gap_note)
 
@@ -908,7 +909,7 @@ class AttitudeEstimator:
         extra = b0 + b3 + b5
         total6 = (cov[0] + b0, cov[1] + b1, cov[2] + b2, cov[4] + b3, cov[5] + b4, cov[8] + b5)
         rms = math.sqrt(max(extra, 0.0)) * RAD_TO_DEG
-        if valid and rms > VALID_RMS_DEG:
+        if valid and not extra <= VALID_VARIANCE:
             valid, reason = False, (f'budget RMS {rms:.3g} deg > {VALID_RMS_DEG} deg: the '
                                     'first-order error budget is not trustworthy')
         elif valid:
