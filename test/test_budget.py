@@ -218,7 +218,10 @@ def test_budget_kernel_rejects_bad_arguments():
         k.bound_finish(np.zeros(7), np.zeros(2), np.zeros(2), np.zeros(2), np.zeros(2), True)
     with pytest.raises(ValueError, match='sizes do not match'):
         k.bound_prep(np.zeros((2, 6)), np.zeros(9), np.zeros(2), np.zeros(2), np.zeros(2),
-                     np.zeros(3))
+                     np.zeros(3), None)
+    with pytest.raises(ValueError, match='sizes do not match'):       # covariances: 8 wide
+        k.bound_prep(np.zeros((2, 6)), np.zeros(9), np.zeros(2), np.zeros(2), np.zeros(2),
+                     np.zeros(2), np.zeros((2, 8)))
     with pytest.raises(ValueError, match='sizes do not match'):
         k.cov9_iso(np.zeros((2, 6)), np.zeros(8), np.zeros(2), np.zeros((2, 9)))
     st, q4 = np.arange(3, dtype=np.int64), np.zeros(4)
@@ -329,6 +332,24 @@ def test_compiled_bound_equals_the_numpy_bound(rng, monkeypatch):
         lam[:, 0], lam[:, 1] / top, lam[:, 2] / top), 0.0)
     for path in (compiled, numpy_path):
         np.testing.assert_allclose(path, ref, rtol=1e-7, atol=1e-300)
+
+
+@pytest.mark.parametrize('compiled', [True, False])
+def test_bound_pass_writes_the_covariances_of_covariance_rows(rng, monkeypatch, compiled):
+    """The bound's pass writes the same covariances as ``covariance_rows``, bit for bit."""
+    if not compiled:
+        monkeypatch.setattr(gchi, '_ckernel', None)
+        monkeypatch.setattr(budget_module, '_ckernel', None)
+    n = 500
+    m = rng.normal(size=(n, 3, 3)) * 1e-3
+    b6 = np.einsum('nij,nkj->nik', m, m).reshape(n, 9)[:, [0, 1, 2, 4, 5, 8]].copy()
+    offset = (np.eye(3) * 2e-6 + 1e-7).ravel()
+    iso = rng.uniform(0.0, 1e-6, n)
+    cov9 = np.empty((n, 9))
+    bound = gchi.bound_iso_rows(0.99, b6, offset, iso, cov9)
+    assert np.array_equal(cov9, budget_module.covariance_rows(b6, offset, iso))
+    assert np.array_equal(bound, gchi.bound_iso_rows(0.99, b6, offset, iso))
+    assert np.all(bound > 0.0)
 
 
 @pytest.mark.parametrize('batch', [False, True], ids=['streaming', 'batch'])

@@ -343,22 +343,34 @@ static PyObject *py_cov9_iso(PyObject *self, PyObject *args)
 }
 
 PyDoc_STRVAR(bound_prep_doc,
-"bound_prep(b6, offset, iso, q, p, r)\n\n"
+"bound_prep(b6, offset, iso, q, p, r, cov9)\n\n"
 "The first half of the bound of each row's (offset + iso I) + b6: b6 float64 (n, 6), offset\n"
 "float64 (9,) row-major, iso float64 (n,); writes q, p and the clipped r (each (n,)) of the\n"
-"closed-form eigenvalues (gchi.eigvalsh3).");
+"closed-form eigenvalues (gchi.eigvalsh3), and the covariances into cov9 (n, 9) as cov9_iso\n"
+"does, unless it is None.");
 
 static PyObject *py_bound_prep(PyObject *self, PyObject *args)
 {
-    Py_buffer b[6];
+    Py_buffer b[7];
+    PyObject *cov_obj;
+    int nbuf = 6;
     (void)self;
-    if (!PyArg_ParseTuple(args, "y*y*y*w*w*w*", &b[0], &b[1], &b[2], &b[3], &b[4], &b[5]))
+    if (!PyArg_ParseTuple(args, "y*y*y*w*w*w*O", &b[0], &b[1], &b[2], &b[3], &b[4], &b[5],
+                          &cov_obj))
         return NULL;
+    if (cov_obj != Py_None) {
+        if (PyObject_GetBuffer(cov_obj, &b[6], PyBUF_WRITABLE | PyBUF_C_CONTIGUOUS) < 0) {
+            release_all(b, 6);
+            return NULL;
+        }
+        nbuf = 7;
+    }
     Py_ssize_t row = (Py_ssize_t)sizeof(double);
     Py_ssize_t n = b[2].len / row;
     if (b[0].len != 6 * n * row || b[1].len != 9 * row || b[3].len != n * row
-            || b[4].len != n * row || b[5].len != n * row) {
-        release_all(b, 6);
+            || b[4].len != n * row || b[5].len != n * row
+            || (nbuf == 7 && b[6].len != 9 * n * row)) {
+        release_all(b, nbuf);
         PyErr_SetString(PyExc_ValueError, "budget kernel: array sizes do not match");
         return NULL;
     }
@@ -366,14 +378,18 @@ static PyObject *py_bound_prep(PyObject *self, PyObject *args)
     const double *b6 = (const double *)b[0].buf, *off = (const double *)b[1].buf;
     const double *iso = (const double *)b[2].buf;
     double *q = (double *)b[3].buf, *p = (double *)b[4].buf, *r = (double *)b[5].buf;
+    double *cov = nbuf == 7 ? (double *)b[6].buf : NULL;
     for (Py_ssize_t k = 0; k < n; k++) {
         double cv[6];
         for (int m = 0; m < 6; m++)
             cv[m] = (off[SIX_OF9[m]] + iso[k] * EYE9[SIX_OF9[m]]) + b6[6 * k + m];
         prep_one(cv, q + k, p + k, r + k);
+        if (cov != NULL)                                     /* cov9_iso's formula */
+            for (int m = 0; m < 9; m++)
+                cov[9 * k + m] = (off[m] + iso[k] * EYE9[m]) + b6[6 * k + FULL_FROM6[m]];
     }
     Py_END_ALLOW_THREADS
-    release_all(b, 6);
+    release_all(b, nbuf);
     Py_RETURN_NONE;
 }
 

@@ -827,7 +827,11 @@ class AttitudeEstimator:
                 white.append(white_covariance())
             return white[0]
 
+        by_bound = []                        # the covariances the bound's pass also wrote
+
         def covariance() -> np.ndarray:
+            if by_bound:
+                return by_bound.pop()
             if white_iso is not None:
                 return covariance_rows(b6, *white_iso)
             return white_once() + b6[:, _FULL_FROM6]
@@ -836,7 +840,9 @@ class AttitudeEstimator:
             if gap:
                 return np.full(st.shape, math.pi)
             if white_iso is not None:
-                return gchi.bound_iso_rows(probability, b6, *white_iso)
+                cov9 = np.empty((len(st), 9))
+                by_bound.append(cov9)
+                return gchi.bound_iso_rows(probability, b6, *white_iso, cov9)
             total = white_once()[:, _SIX_OF9] + b6
             return np.minimum(math.pi, gchi.bound_from_cov_rows(probability, total))
 

@@ -20,6 +20,7 @@ closed form for symmetric 3x3 matrices (numpy, or the same arithmetic compiled i
 
 from functools import lru_cache
 import math
+from typing import Optional
 
 import numpy as np
 
@@ -236,28 +237,33 @@ def bound_from_cov_rows(p: float, c: np.ndarray) -> np.ndarray:
     """:func:`bound_from_cov` for covariances as rows ``(n, 6)`` (the compiled loops if built)."""
     if _ckernel is None:
         return bound_from_cov(p, c.T)
-    return _compiled_bound(p, c, np.zeros(9), np.zeros(len(c)), False)
+    return _compiled_bound(p, c, np.zeros(9), np.zeros(len(c)), False, None)
 
 
 _EYE9 = np.eye(3).reshape(1, 9)
 _SIX_OF9 = np.array([0, 1, 2, 4, 5, 8])                 # row-major 9 -> the six entries
+_FULL_FROM6 = np.array([0, 1, 2, 1, 3, 4, 2, 4, 5])     # six symmetric entries -> row-major 9
 
 
-def bound_iso_rows(p: float, b6: np.ndarray, offset: np.ndarray, iso: np.ndarray) -> np.ndarray:
+def bound_iso_rows(p: float, b6: np.ndarray, offset: np.ndarray, iso: np.ndarray,
+                   cov9: Optional[np.ndarray] = None) -> np.ndarray:
     """
     Bound (at most pi) of each row's ``(offset + iso I) + b6``: a white part plus the budget.
 
     ``b6`` ``(n, 6)`` six entries, ``offset`` row-major ``(9,)``, ``iso`` ``(n,)``; the compiled
-    loops if built, else numpy with the same arithmetic.
+    loops if built, else numpy with the same arithmetic. With ``cov9`` ``(n, 9)`` the same
+    pass also writes the covariances there (``budget.covariance_rows``).
     """
     offset = np.ascontiguousarray(offset, dtype=float).reshape(9)
     if _ckernel is None:
         white = offset.reshape(1, 9) + iso[:, None] * _EYE9
+        if cov9 is not None:
+            cov9[:] = white + b6[:, _FULL_FROM6]
         return np.minimum(math.pi, bound_from_cov_rows(p, white[:, _SIX_OF9] + b6))
-    return _compiled_bound(p, b6, offset, iso, True)
+    return _compiled_bound(p, b6, offset, iso, True, cov9)
 
 
-def _compiled_bound(p: float, b6, offset, iso, clip: bool) -> np.ndarray:
+def _compiled_bound(p: float, b6, offset, iso, clip: bool, cov9) -> np.ndarray:
     """
     Run the compiled bound: two loops around numpy's vectorised ``cos(acos(r) / 3)``.
 
@@ -267,7 +273,7 @@ def _compiled_bound(p: float, b6, offset, iso, clip: bool) -> np.ndarray:
     n = len(b6)
     q, half, r, out = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
     _ckernel.bound_prep(np.ascontiguousarray(b6, dtype=float), offset,
-                        np.ascontiguousarray(iso, dtype=float), q, half, r)
+                        np.ascontiguousarray(iso, dtype=float), q, half, r, cov9)
     c = np.cos(np.arccos(r) / 3.0)
     _ckernel.bound_finish(table_for(p).table, q, half, c, out, clip)
     return out
