@@ -221,9 +221,9 @@ def count_work(fn, inputs: tuple) -> dict:
         counts['bound_evaluations'] += len(cov)
         return budget_bound(p, cov)
 
-    def counting_budget_bound_iso(p, b6, offset, iso):
+    def counting_budget_bound_iso(p, b6, offset, iso, cov9=None):
         counts['bound_evaluations'] += len(b6)
-        return budget_bound_iso(p, b6, offset, iso)
+        return budget_bound_iso(p, b6, offset, iso, cov9)
 
     def counting_rotate(q, x, y, z):
         counts['rotations'] += int(np.size(x))

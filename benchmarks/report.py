@@ -71,6 +71,16 @@ def offline_section(data: dict, name: str) -> list:
     return lines + ['']
 
 
+def rows_section(title: str, name: str, data: dict) -> list:
+    """Return a table of a results file's rows (median [min .. max], millions per second)."""
+    lines = [f'## {title} (`{name}`)', '', f'Source: {provenance(data)}.', '',
+             '| row | M messages or samples/s |', '|---|---|']
+    for key, r in data.items():
+        if isinstance(r, dict) and 'median' in r:
+            lines.append(f'| {key} | {_rate(r)} |')
+    return lines + ['']
+
+
 def other_section(name: str, data: dict) -> list:
     """Provenance of a results file this page does not tabulate."""
     return [f'- `{name}`: {provenance(data)}']
@@ -86,9 +96,13 @@ def render(results: Path) -> str:
     offline = results / 'offline_throughput.json'
     if offline.exists():
         lines += offline_section(json.loads(offline.read_text()), offline.name)
+    budget = results / 'offline_throughput_budget_rows.json'
+    if budget.exists():
+        lines += rows_section("The error budget's rows (issue 11; `--budget-rows`)", budget.name,
+                              json.loads(budget.read_text()))
     lines += ['## Other results files', '']
     for path in sorted(results.glob('*.json')):
-        if path.name != offline.name:
+        if path.name not in (offline.name, budget.name):
             lines += other_section(path.name, json.loads(path.read_text()))
     return '\n'.join(lines) + '\n'
 

@@ -132,10 +132,14 @@ def test_report_renders_stamped_results_and_flags_unstamped(tmp_path):
     results.mkdir()
     run('offline_throughput.py', '--messages', '2000', '--repeat', '1', '--naive-messages',
         '300', '--json', str(results / 'offline_throughput.json'))
+    run('offline_throughput.py', '--budget-rows', '--messages', '2000', '--repeat', '1', '--json',
+        str(results / 'offline_throughput_budget_rows.json'))
     (results / 'old.json').write_text('{"rows": []}')
     out = tmp_path / 'benchmarks.md'
     run('report.py', '--results', str(results), '--out', str(out))
     text = out.read_text()
+    assert "The error budget's rows" in text
+    assert '| core, every budget term on, bound + covariance computed |' in text
     assert 'analyze with outputs / naive (same bag, same outputs)' in text
     assert 'bound evaluations' in text and 'commit ' in text
     assert '`old.json`: unstamped' in text
