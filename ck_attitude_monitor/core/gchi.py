@@ -274,7 +274,9 @@ def _compiled_bound(p: float, b6, offset, iso, clip: bool, cov9) -> np.ndarray:
     q, half, r, out = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
     _ckernel.bound_prep(np.ascontiguousarray(b6, dtype=float), offset,
                         np.ascontiguousarray(iso, dtype=float), q, half, r, cov9)
-    c = np.cos(np.arccos(r) / 3.0)
+    c = np.arccos(r, out=r)                       # cos(acos(r) / 3) in place
+    c /= 3.0
+    np.cos(c, out=c)
     _ckernel.bound_finish(table_for(p).table, q, half, c, out, clip)
     return out
 
