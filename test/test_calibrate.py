@@ -223,6 +223,34 @@ def test_bad_stamps_and_values_are_refused_with_where(rng):
         calibrate(stamps, g2, accel)
 
 
+def test_a_cut_bag_is_calibrated_on_what_was_read_and_says_so(tmp_path, capsys):
+    """A bag cut mid-file (a killed recorder): calibrated on the messages before the cut."""
+    rng = np.random.default_rng(11)
+    stamps, gyro, accel = syn.static_recording(rng, 600.0, RATE_HZ, bias=BIAS)
+    path = tmp_path / 'cut'
+    syn.write_imu_bag(path, stamps, gyro, accel)
+    mcap = next(path.glob('*.mcap'))
+    data = mcap.read_bytes()
+    mcap.write_bytes(data[:int(len(data) * 0.6)])
+    assert main(['calibrate', str(path), '--json']) == 0
+    captured = capsys.readouterr()
+    s = json.loads(captured.out)
+    assert s['truncated'] is True and s['damage']
+    assert 'warning' in captured.err and s['damage'] in captured.err
+    assert 0.3 * len(stamps) < s['samples'] < 0.7 * len(stamps)
+    assert f"{s['samples']} samples read before it" in captured.err
+    assert main(['calibrate', str(path)]) == 0                   # the text says it too
+    assert 'read up to the damage' in capsys.readouterr().out
+
+
+def test_an_intact_bag_reports_no_damage(hour_bag, capsys):
+    assert main(['calibrate', str(hour_bag), '--end', '600', '--json']) == 0
+    captured = capsys.readouterr()
+    s = json.loads(captured.out)
+    assert s['truncated'] is False and s['damage'] is None
+    assert 'warning' not in captured.err
+
+
 def test_missing_topic_is_a_clear_error(hour_bag, capsys):
     assert main(['calibrate', str(hour_bag), '--topic', '/imu/other']) == 1
     assert "no topic '/imu/other'" in capsys.readouterr().err

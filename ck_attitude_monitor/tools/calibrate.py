@@ -51,17 +51,26 @@ def read_imu_arrays(path, topic: str) -> tuple:
     """
     Return ``(stamps_ns, angular_velocity (N, 3), linear_acceleration (N, 3))`` of a topic.
 
-    The one place that reads the bag: ``bag.formats.read_imu`` (every format) when present,
-    else MCAP through :class:`BagReader`.
+    A damaged bag gives what was read before the damage (:func:`read_imu_with_damage` says so).
 
     :raises BagError: no such topic, another type, no messages, an unreadable file.
+    """
+    return read_imu_with_damage(path, topic)[:3]
+
+
+def read_imu_with_damage(path, topic: str) -> tuple:
+    """
+    Return :func:`read_imu_arrays`'s three arrays and the damage (a message, or None).
+
+    The one place that reads the bag: ``bag.formats.read_imu`` (every format) when present,
+    else MCAP through :class:`BagReader`.
     """
     try:
         from ..bag.formats import read_imu
     except ImportError:
         return _read_imu_mcap(path, topic)
     data = read_imu(path, topic)
-    return data.stamps_ns, data.angular_velocity, data.linear_acceleration
+    return data.stamps_ns, data.angular_velocity, data.linear_acceleration, data.damage
 
 
 def _read_imu_mcap(path, topic: str) -> tuple:
@@ -86,7 +95,7 @@ def _read_imu_mcap(path, topic: str) -> tuple:
                        + (f' ({reader.damage})' if reader.damage else ''))
     v = np.vstack(values)
     return (np.concatenate(stamps), v[:, cdr.IMU_ANGULAR_VELOCITY],
-            v[:, cdr.IMU_LINEAR_ACCELERATION])
+            v[:, cdr.IMU_LINEAR_ACCELERATION], reader.damage)
 
 
 def select_window(stamps_ns: np.ndarray, start: Optional[float], end: Optional[float]):
@@ -225,10 +234,13 @@ def _run_calibrate(args: argparse.Namespace, parser: argparse.ArgumentParser) ->
         for out in (args.kalibr_yaml, args.params_out, args.plot):
             if out is not None:
                 check_writable(out)
-        stamps, gyro, accel = read_imu_arrays(args.bag, args.topic)
+        stamps, gyro, accel, damage = read_imu_with_damage(args.bag, args.topic)
     except BagError as exc:
         print(f'ck-attitude calibrate: {exc}', file=sys.stderr)
         return 1
+    if damage:
+        print(f'ck-attitude calibrate: warning: {args.bag}: {damage}; calibrating on the '
+              f'{len(stamps)} samples read before it', file=sys.stderr)
     try:
         mask = select_window(stamps, args.start, args.end)
     except ParameterError as exc:
@@ -242,7 +254,8 @@ def _run_calibrate(args: argparse.Namespace, parser: argparse.ArgumentParser) ->
         print(f'ck-attitude calibrate: {args.bag}: {exc}', file=sys.stderr)
         return 1
     curves = summary.pop('_curves')
-    summary = {'bag': str(args.bag), 'topic': args.topic, 'start_s': offset, **summary}
+    summary = {'bag': str(args.bag), 'topic': args.topic, 'start_s': offset,
+               'truncated': damage is not None, 'damage': damage, **summary}
     if args.kalibr_yaml:
         _write_yaml(args.kalibr_yaml, kalibr_values(summary, args.topic))
     if args.params_out:
@@ -257,6 +270,8 @@ def summary_text(s: dict) -> str:
     """Return the human summary: one line per axis, datasheet units alongside SI."""
     lines = [f"{s['bag']}: {s['samples']} samples over {s['duration_s']:.6g} s at "
              f"{s['update_rate']:.6g} Hz (95 % intervals)"]
+    if s.get('damage'):
+        lines.append(f"  (read up to the damage: {s['damage']})")
     for key, a in s['axes'].items():
         unit = 'rad/s' if key.startswith('gyro') else 'm/s^2'
         if not a['minimum_interior']:
