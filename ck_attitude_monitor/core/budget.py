@@ -50,7 +50,7 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from .conventions import NS_PER_S, RAD_TO_DEG
+from .conventions import EYE9, FULL_FROM6, NS_PER_S, RAD_TO_DEG
 from .errors import ParameterError
 
 try:       # the compiled accumulators (_budget.c, built by setup.py): the same steps in C
@@ -699,15 +699,11 @@ class Budget:
         return traces, tuple(self.sigma)
 
 
-_EYE9 = np.eye(3).reshape(1, 9)
-_FULL_FROM6 = np.array([0, 1, 2, 1, 3, 4, 2, 4, 5])     # six symmetric entries -> row-major 9
-
-
 def covariance_rows(b6: np.ndarray, offset: np.ndarray, iso: np.ndarray) -> np.ndarray:
     """Row-major ``(offset + iso I) + b6`` of each row ``(n, 9)`` (compiled if built)."""
     offset = np.ascontiguousarray(offset, dtype=float).reshape(9)
     if _ckernel is None:
-        return (offset.reshape(1, 9) + iso[:, None] * _EYE9) + b6[:, _FULL_FROM6]
+        return (offset.reshape(1, 9) + iso[:, None] * EYE9) + b6[:, FULL_FROM6]
     out = np.empty((len(b6), 9))
     _ckernel.cov9_iso(np.ascontiguousarray(b6, dtype=float), offset,
                       np.ascontiguousarray(iso, dtype=float), out)

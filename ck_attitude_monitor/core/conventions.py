@@ -48,6 +48,12 @@ SIGMA_3 = np.array([[1, 0], [0, -1]], dtype=complex)
 PAULI = (SIGMA_1, SIGMA_2, SIGMA_3)
 IDENTITY_2 = np.eye(2, dtype=complex)
 
+#: A symmetric 3x3 matrix as six entries ``(xx, xy, xz, yy, yz, zz)`` (the budget's storage and
+#: the compiled kernels'), and row-major nine entries (``orientation_covariance``):
+SIX_OF9 = np.array([0, 1, 2, 4, 5, 8])                  # row-major 9 -> the six entries
+FULL_FROM6 = np.array([0, 1, 2, 1, 3, 4, 2, 4, 5])      # the six entries -> row-major 9
+EYE9 = np.eye(3).reshape(1, 9)                          # the identity, row-major, one row
+
 
 def ns_to_s(dt_ns: int) -> float:
     """Convert a stamp difference in integer nanoseconds to seconds."""

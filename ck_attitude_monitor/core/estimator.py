@@ -53,7 +53,7 @@ from . import gchi
 from .bias_at_rest import BiasAtRest, BiasEstimate
 from .budget import (Budget, BudgetConfig, covariance_rows, full_from6, TERMS,
                      VALID_RMS_DEG, VALID_VARIANCE)
-from .conventions import NS_PER_S, RAD_TO_DEG
+from .conventions import EYE9, FULL_FROM6, NS_PER_S, RAD_TO_DEG, SIX_OF9
 from .errors import ParameterError
 from .integrator import AttitudeIntegrator, RateSemantics
 from .noise_models import (AngleReadoutNoise, check_order, check_value, Formula, Moments,
@@ -228,9 +228,6 @@ class _Segment:
 
 _NO_BIAS = (0.0, 0.0, 0.0)
 _TENSOR_INDEX = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
-_EYE9 = np.eye(3).reshape(1, 9)
-_FULL_FROM6 = np.array([0, 1, 2, 1, 3, 4, 2, 4, 5])     # six symmetric entries -> row-major 9
-_SIX_OF9 = np.array([0, 1, 2, 4, 5, 8])                 # row-major 9 -> the six entries
 _ZERO33 = np.zeros((3, 3))
 _ZERO33.setflags(write=False)
 
@@ -793,7 +790,7 @@ class AttitudeEstimator:
             white_iso = (offset, seg.phi2 / 3.0)
 
             def covariance() -> np.ndarray:
-                return offset.reshape(1, 9) + white_iso[1][:, None] * _EYE9
+                return offset.reshape(1, 9) + white_iso[1][:, None] * EYE9
         if not self._budget.engaged:
             def shares() -> np.ndarray:
                 return np.column_stack([phi2] + [np.zeros(len(st))] * (len(TERMS) - 1))
@@ -834,7 +831,7 @@ class AttitudeEstimator:
                 return by_bound.pop()
             if white_iso is not None:
                 return covariance_rows(b6, *white_iso)
-            return white_once() + b6[:, _FULL_FROM6]
+            return white_once() + b6[:, FULL_FROM6]
 
         def bound() -> np.ndarray:
             if gap:
@@ -843,7 +840,7 @@ class AttitudeEstimator:
                 cov9 = np.empty((len(st), 9))
                 by_bound.append(cov9)
                 return gchi.bound_iso_rows(probability, b6, *white_iso, cov9)
-            total = white_once()[:, _SIX_OF9] + b6
+            total = white_once()[:, SIX_OF9] + b6
             return np.minimum(math.pi, gchi.bound_from_cov_rows(probability, total))
 
         def shares() -> np.ndarray:

@@ -24,6 +24,7 @@ from typing import Optional
 
 import numpy as np
 
+from .conventions import EYE9, FULL_FROM6, SIX_OF9
 from .errors import ParameterError
 
 try:       # the per-sample bound in C (_budget.c, built by setup.py), the same arithmetic
@@ -240,11 +241,6 @@ def bound_from_cov_rows(p: float, c: np.ndarray) -> np.ndarray:
     return _compiled_bound(p, c, np.zeros(9), np.zeros(len(c)), False, None)
 
 
-_EYE9 = np.eye(3).reshape(1, 9)
-_SIX_OF9 = np.array([0, 1, 2, 4, 5, 8])                 # row-major 9 -> the six entries
-_FULL_FROM6 = np.array([0, 1, 2, 1, 3, 4, 2, 4, 5])     # six symmetric entries -> row-major 9
-
-
 def bound_iso_rows(p: float, b6: np.ndarray, offset: np.ndarray, iso: np.ndarray,
                    cov9: Optional[np.ndarray] = None) -> np.ndarray:
     """
@@ -256,10 +252,10 @@ def bound_iso_rows(p: float, b6: np.ndarray, offset: np.ndarray, iso: np.ndarray
     """
     offset = np.ascontiguousarray(offset, dtype=float).reshape(9)
     if _ckernel is None:
-        white = offset.reshape(1, 9) + iso[:, None] * _EYE9
+        white = offset.reshape(1, 9) + iso[:, None] * EYE9
         if cov9 is not None:
-            cov9[:] = white + b6[:, _FULL_FROM6]
-        return np.minimum(math.pi, bound_from_cov_rows(p, white[:, _SIX_OF9] + b6))
+            cov9[:] = white + b6[:, FULL_FROM6]
+        return np.minimum(math.pi, bound_from_cov_rows(p, white[:, SIX_OF9] + b6))
     return _compiled_bound(p, b6, offset, iso, True, cov9)
 
 
