@@ -258,7 +258,19 @@ class BiasTerm(_Term):
         return self._trace_of(self._after)
 
 
-class RandomWalkTerm(_Term):
+class _SummedTraceTerm(_Term):
+    """A term whose trace is summed with its steps (``tr``), not read off its sums."""
+
+    def trace(self) -> float:
+        return self.tr
+
+    def traces(self, before, increments) -> np.ndarray:
+        out = self.tr + np.cumsum(increments)
+        self.tr = float(out[-1])
+        return out
+
+
+class RandomWalkTerm(_SummedTraceTerm):
     """Bias random walk from zero: ``Sigma = q int (C K^T + K C^T)``, ``K = int r C(r) dr``."""
 
     name = 'random_walk'
@@ -298,16 +310,8 @@ class RandomWalkTerm(_Term):
         self.t, self.k = float(t_after[-1]), [float(x[-1]) for x in k_after]
         return t_before, k_before
 
-    def trace(self) -> float:
-        return self.tr
 
-    def traces(self, before, increments) -> np.ndarray:
-        out = self.tr + np.cumsum(increments)
-        self.tr = float(out[-1])
-        return out
-
-
-class GaussMarkovTerm(_Term):
+class GaussMarkovTerm(_SummedTraceTerm):
     """First-order Gauss-Markov bias (stationary): ``Sigma = s^2 S``, step-exact decay."""
 
     name = 'bias_instability'
@@ -362,16 +366,27 @@ class GaussMarkovTerm(_Term):
         self.hm = [float(x[-1]) for x in h_after]
         return (before,)
 
+
+class _RateWeightedTerm(_Term):
+    """A term whose sums ``g`` grow by ``_deltas(h, C, w)`` (rate-weighted integrals of C)."""
+
+    def advance(self, h, c, w) -> None:
+        self.g = [g + d for g, d in zip(self.g, self._deltas(h, c, w))]
+
+    def prefix(self, h, c, w) -> tuple:
+        before, after = _advance_many(self.g, self._deltas(h, c, w))
+        self.g = [float(x[-1]) for x in after]
+        self._after = after
+        return (before,)
+
     def trace(self) -> float:
-        return self.tr
+        return self.var * self._squares(self.g)
 
     def traces(self, before, increments) -> np.ndarray:
-        out = self.tr + np.cumsum(increments)
-        self.tr = float(out[-1])
-        return out
+        return self.var * self._squares(self._after)
 
 
-class ScaleFactorTerm(_Term):
+class ScaleFactorTerm(_RateWeightedTerm):
     """Per-axis scale-factor errors: ``Sigma = ss^2 Gd Gd^T``, ``Gd = int C diag(w) ds``."""
 
     name = 'scale_factor'
@@ -399,23 +414,12 @@ class ScaleFactorTerm(_Term):
         hw = [h * wj for wj in w]
         return [c[k] * hw[k % 3] for k in range(9)]
 
-    def advance(self, h, c, w) -> None:
-        self.g = [g + d for g, d in zip(self.g, self._deltas(h, c, w))]
-
-    def prefix(self, h, c, w) -> tuple:
-        before, after = _advance_many(self.g, self._deltas(h, c, w))
-        self.g = [float(x[-1]) for x in after]
-        self._after = after
-        return (before,)
-
-    def trace(self) -> float:
-        return self.var * _dot9(self.g, self.g)
-
-    def traces(self, before, increments) -> np.ndarray:
-        return self.var * _dot9(self._after, self._after)
+    @staticmethod
+    def _squares(g):
+        return _dot9(g, g)
 
 
-class MisalignmentTerm(_Term):
+class MisalignmentTerm(_RateWeightedTerm):
     """Cross-axis terms: ``Sigma = sm^2 sum_{i!=j} g_ij g_ij^T``, ``g_ij = int C[:, i] w_j``."""
 
     name = 'misalignment'
@@ -449,20 +453,9 @@ class MisalignmentTerm(_Term):
         hw = [h * wj for wj in w]
         return [c[3 * k + i] * hw[j] for k in range(3) for i, j in _OFFDIAG]
 
-    def advance(self, h, c, w) -> None:
-        self.g = [g + d for g, d in zip(self.g, self._deltas(h, c, w))]
-
-    def prefix(self, h, c, w) -> tuple:
-        before, after = _advance_many(self.g, self._deltas(h, c, w))
-        self.g = [float(x[-1]) for x in after]
-        self._after = after
-        return (before,)
-
-    def trace(self) -> float:
-        return self.var * _dot18(self.g)
-
-    def traces(self, before, increments) -> np.ndarray:
-        return self.var * _dot18(self._after)
+    @staticmethod
+    def _squares(g):
+        return _dot18(g)
 
 
 def _with_half(x: list, c: list, wd: list) -> list:
