@@ -220,7 +220,6 @@ class _Segment:
 
     def __init__(self, start_ns: Optional[int]) -> None:
         self.start_ns = start_ns
-        self.samples = 0
         self.raw_i2 = _Sum()
         self.rot = [_Sum() for _ in range(3)]
         self.tensor = [_Sum() for _ in range(6)]
@@ -485,7 +484,6 @@ class AttitudeEstimator:
 
     def _accumulate(self, q: tuple, wx: float, wy: float, wz: float, dt: float) -> None:
         seg = self._segment
-        seg.samples += 1
         if not self._model.uses_motion:      # white noise: the moments ignore the motion
             return
         seg.raw_i2.add((wx * wx + wy * wy + wz * wz) * dt)
@@ -697,7 +695,6 @@ class AttitudeEstimator:
         else:
             cum_i2, cum_rot, cum_tensor = None, None, None
         self._last_rate = tuple(float(c) for c in w[-1])
-        seg.samples += len(st)
         n_before = self._accepted_since_reset
         self._last_ns = int(st[-1])
         self._accepted_since_reset += len(st)
