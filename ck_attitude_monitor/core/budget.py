@@ -368,7 +368,23 @@ class GaussMarkovTerm(_SummedTraceTerm):
 
 
 class _RateWeightedTerm(_Term):
-    """A term whose sums ``g`` grow by ``_deltas(h, C, w)`` (rate-weighted integrals of C)."""
+    """
+    A term whose sums ``g`` grow by ``_deltas(h, C, w)`` (rate-weighted integrals of C).
+
+    One variance (the stddev squared), at ``var_index`` in the kernel's state.
+    """
+
+    var_index = 0
+
+    def __init__(self, stddev: float) -> None:
+        self.var = float(stddev) ** 2
+        self.g = [0.0] * self.layout[0][2]
+
+    def params(self) -> dict:
+        return {self.var_index: self.var}
+
+    def key(self) -> tuple:
+        return (self.var,)
 
     def advance(self, h, c, w) -> None:
         self.g = [g + d for g, d in zip(self.g, self._deltas(h, c, w))]
@@ -391,16 +407,7 @@ class ScaleFactorTerm(_RateWeightedTerm):
 
     name = 'scale_factor'
     layout = (('g', 46, 9),)
-
-    def params(self) -> dict:
-        return {11: self.var}
-
-    def __init__(self, stddev: float) -> None:
-        self.var = float(stddev) ** 2
-        self.g = [0.0] * 9
-
-    def key(self) -> tuple:
-        return (self.var,)
+    var_index = 11
 
     def increments(self, h, c, w, before) -> tuple:
         g = before[0]
@@ -423,17 +430,8 @@ class MisalignmentTerm(_RateWeightedTerm):
     """Cross-axis terms: ``Sigma = sm^2 sum_{i!=j} g_ij g_ij^T``, ``g_ij = int C[:, i] w_j``."""
 
     name = 'misalignment'
-    layout = (('g', 55, 18),)
-
-    def params(self) -> dict:
-        return {12: self.var}
-
-    def __init__(self, stddev: float) -> None:
-        self.var = float(stddev) ** 2
-        self.g = [0.0] * 18                      # row k, column (i, j): g[6 k + col]
-
-    def key(self) -> tuple:
-        return (self.var,)
+    layout = (('g', 55, 18),)                   # row k, column (i, j): g[6 k + col]
+    var_index = 12
 
     def increments(self, h, c, w, before) -> tuple:
         g = before[0]
