@@ -281,6 +281,28 @@ def test_batch_equals_streaming_across_runtime_changes_and_a_bias_prior(rng, bud
     np.testing.assert_allclose(outs[1], outs[0], rtol=1e-12, atol=1e-15)
 
 
+def test_every_term_switched_off_keeps_what_they_left_in_batch_as_streaming(rng, budget_path):
+    """All terms off after a while: the covariance and shares so far stay, batch = streaming."""
+    stamps, rates = dirty_stream(rng, 1200)
+    outs = []
+    for batch in (False, True):
+        est = AttitudeEstimator(EstimatorConfig(**ALL_ON))
+        rows = []
+        for a, b in ((0, 600), (600, 1200)):
+            if a:
+                est.set_config(EstimatorConfig())
+            if batch:
+                r = est.add_samples(stamps[a:b], rates[a:b])
+                rows.append(np.column_stack([r.phi2, r.bound_rad, r.covariance, r.budget]))
+            else:
+                rows.append(feed(est, stamps[a:b], rates[a:b])[:, [6, 7] + list(range(9, 24))])
+        outs.append(np.vstack(rows))
+    np.testing.assert_allclose(outs[1], outs[0], rtol=1e-12, atol=1e-15)
+    frozen = outs[1][-1, -5:]
+    assert np.all(frozen > 0)                       # every term left its share
+    np.testing.assert_array_equal(outs[1][-300:, -5:], np.tile(frozen, (300, 1)))
+
+
 def run_changes(stamps, rates, batch):
     """Every term on through gaps, a reset, run-time changes and a bias prior; all outputs."""
     cfg = EstimatorConfig(**ALL_ON)

@@ -636,9 +636,9 @@ class Budget:
         state before them.
         """
         n = len(stamps)
-        if not self.terms:
-            frozen = [self.frozen[name] for name in TERMS[1:]]
-            result = (np.tile(self.sigma, (n, 1)), lambda: np.tile(frozen, (n, 1)))
+        if not self.terms:                   # only what earlier settings left: constant
+            traces, total = self.summary()
+            result = (np.tile(total, (n, 1)), lambda: np.tile(traces, (n, 1)))
             return lambda: result
         if self._state is None:
             h = np.diff(stamps, prepend=last_ns) / NS_PER_S

@@ -687,7 +687,7 @@ class AttitudeEstimator:
         q_first = self.integrator.attitude
         seg = self._segment
         att = self.integrator.update_many(st, w)
-        budget_sums = self._start_budget(st, w, q_first, att) if self._budget.terms else None
+        budget_sums = self._start_budget(st, w, q_first, att) if self._budget.engaged else None
         if self._model.uses_motion:
             dt = np.diff(st, prepend=self._last_ns) / NS_PER_S
             q_before = np.vstack([q_first, att[:-1]])
@@ -802,11 +802,7 @@ class AttitudeEstimator:
         ``(offset, iso)`` (else None): then bound and covariance take one compiled pass.
         """
         white_covariance, white_iso = white
-        if budget_sums is None:                        # frozen terms only: constant
-            traces1, total1 = self._budget.summary()
-            b6, traces = np.tile(total1, (len(st), 1)), lambda: np.tile(traces1, (len(st), 1))
-        else:
-            b6, traces = budget_sums()
+        b6, traces = budget_sums()
         extra = b6[:, 0] + b6[:, 3]
         extra += b6[:, 5]
         total_phi2 = phi2 + extra
