@@ -301,6 +301,13 @@ static const double EYE9[9] = {1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0};
 static const int FULL_FROM6[9] = {0, 1, 2, 1, 3, 4, 2, 4, 5};
 static const int SIX_OF9[6] = {0, 1, 2, 4, 5, 8};
 
+/* budget.covariance_rows of one row: row-major (offset + iso I) + the six entries b6 */
+static void cov9_row(const double *off, double iso, const double *b6, double *out)
+{
+    for (int m = 0; m < 9; m++)
+        out[m] = (off[m] + iso * EYE9[m]) + b6[FULL_FROM6[m]];
+}
+
 /* Parse (b6 (n, 6), offset (9,), iso (n,), out (n, 9)) and check their sizes. */
 static int parse_iso(PyObject *args, Py_buffer *b, Py_ssize_t *n)
 {
@@ -334,8 +341,7 @@ static PyObject *py_cov9_iso(PyObject *self, PyObject *args)
     const double *iso = (const double *)b[2].buf;
     double *out = (double *)b[3].buf;
     for (Py_ssize_t k = 0; k < n; k++)
-        for (int m = 0; m < 9; m++)
-            out[9 * k + m] = (off[m] + iso[k] * EYE9[m]) + b6[6 * k + FULL_FROM6[m]];
+        cov9_row(off, iso[k], b6 + 6 * k, out + 9 * k);
     Py_END_ALLOW_THREADS
     for (int i = 0; i < 4; i++)
         PyBuffer_Release(&b[i]);
@@ -384,9 +390,8 @@ static PyObject *py_bound_prep(PyObject *self, PyObject *args)
         for (int m = 0; m < 6; m++)
             cv[m] = (off[SIX_OF9[m]] + iso[k] * EYE9[SIX_OF9[m]]) + b6[6 * k + m];
         prep_one(cv, q + k, p + k, r + k);
-        if (cov != NULL)                                     /* cov9_iso's formula */
-            for (int m = 0; m < 9; m++)
-                cov[9 * k + m] = (off[m] + iso[k] * EYE9[m]) + b6[6 * k + FULL_FROM6[m]];
+        if (cov != NULL)
+            cov9_row(off, iso[k], b6 + 6 * k, cov + 9 * k);
     }
     Py_END_ALLOW_THREADS
     release_all(b, nbuf);
