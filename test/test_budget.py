@@ -18,6 +18,7 @@ from ck_attitude_monitor.core.exact_law import maxwell_quantile
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
+from streaming import feed
 
 MS = 1_000_000
 Z = 4.5
@@ -178,16 +179,6 @@ def dirty_stream(rng, n=3000):
     return stamps, rates
 
 
-def feed(est, stamps, rates):
-    out = []
-    for s, w in zip(stamps, rates):
-        if est.add_sample(int(s), *w) is None:
-            p = est.prediction()
-            out.append([*est.attitude, p.m2, p.m4, p.phi2, p.bound_rad, p.series_valid,
-                        *p.covariance, *p.budget])
-    return np.array(out)
-
-
 @pytest.fixture(params=['compiled', 'python'])
 def budget_path(request, monkeypatch):
     """Run a test through the budget's compiled accumulators and through the Python path."""
@@ -245,7 +236,7 @@ def test_batch_equals_streaming_with_every_term_on(rng, monkeypatch, kernel, mod
         assert integrator_module._kernel is not None
     cfg = EstimatorConfig(noise_model=model, angle_noise_stddev=1e-3, **ALL_ON)
     stamps, rates = dirty_stream(rng)
-    stream = feed(AttitudeEstimator(cfg), stamps, rates)
+    stream = feed(AttitudeEstimator(cfg), stamps, rates, budget=True)
     est = AttitudeEstimator(cfg)
     parts = [est.add_samples(stamps[a:b], rates[a:b]) for a, b in ((0, 700), (700, 3000))]
     batch = np.vstack([np.column_stack([r.attitude, r.m2, r.m4, r.phi2, r.bound_rad,
@@ -275,7 +266,7 @@ def test_batch_equals_streaming_across_runtime_changes_and_a_bias_prior(rng, bud
                 r = est.add_samples(stamps[a:b], rates[a:b])
                 rows.append(np.column_stack([r.phi2, r.bound_rad, r.covariance, r.budget]))
             else:
-                part = feed(est, stamps[a:b], rates[a:b])
+                part = feed(est, stamps[a:b], rates[a:b], budget=True)
                 rows.append(part[:, [6, 7] + list(range(9, 24))])
         outs.append(np.vstack(rows))
     np.testing.assert_allclose(outs[1], outs[0], rtol=1e-12, atol=1e-15)
@@ -295,7 +286,8 @@ def test_every_term_switched_off_keeps_what_they_left_in_batch_as_streaming(rng,
                 r = est.add_samples(stamps[a:b], rates[a:b])
                 rows.append(np.column_stack([r.phi2, r.bound_rad, r.covariance, r.budget]))
             else:
-                rows.append(feed(est, stamps[a:b], rates[a:b])[:, [6, 7] + list(range(9, 24))])
+                part = feed(est, stamps[a:b], rates[a:b], budget=True)
+                rows.append(part[:, [6, 7] + list(range(9, 24))])
         outs.append(np.vstack(rows))
     np.testing.assert_allclose(outs[1], outs[0], rtol=1e-12, atol=1e-15)
     frozen = outs[1][-1, -5:]
@@ -324,7 +316,7 @@ def run_changes(stamps, rates, batch):
             rows.append(np.column_stack([r.attitude, r.m2, r.m4, r.phi2, r.bound_rad,
                                          r.series_valid, r.covariance, r.budget]))
         else:
-            rows.append(feed(est, stamps[a:b], rates[a:b]))
+            rows.append(feed(est, stamps[a:b], rates[a:b], budget=True))
     return np.vstack(rows)
 
 
@@ -400,8 +392,9 @@ def test_compiled_budget_equals_the_python_path(rng, monkeypatch, batch):
 
 def test_all_zero_budget_is_bit_identical_to_no_budget(rng):
     stamps, rates = dirty_stream(rng)
-    a = feed(AttitudeEstimator(EstimatorConfig()), stamps, rates)
-    b = feed(AttitudeEstimator(EstimatorConfig(gyro_bias_correlation_time=5.0)), stamps, rates)
+    a = feed(AttitudeEstimator(EstimatorConfig()), stamps, rates, budget=True)
+    b = feed(AttitudeEstimator(EstimatorConfig(gyro_bias_correlation_time=5.0)), stamps, rates,
+             budget=True)
     assert np.array_equal(a, b, equal_nan=True)
     assert AttitudeEstimator().prediction().law == 'exact'
 

@@ -10,18 +10,9 @@ from ck_attitude_monitor.synth import angle_readout_samples, PlanarMotion, Stamp
 import numpy as np
 from oracles import readout_m4_antithetic
 import pytest
+from streaming import feed
 
 MS = 1_000_000
-
-
-def feed(est, stamps, rates):
-    out = []
-    for s, w in zip(stamps, rates):
-        if est.add_sample(int(s), *w) is None:
-            p = est.prediction()
-            out.append([*est.attitude, p.m2, p.m4, p.phi2, p.bound_rad, p.series_valid,
-                        *p.covariance])
-    return np.array(out)
 
 
 def dirty_stream(rng, n=3000):
