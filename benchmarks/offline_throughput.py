@@ -364,35 +364,31 @@ def work_counts(n: int) -> dict:
             in CORE_ROWS.items()}
 
 
+def _timed_rows(rows: list, arg, repeat: int, unit: str, results: dict) -> None:
+    """Time ``rows`` (label, function) on ``arg``, interleaved; print and store each."""
+    for (name, _), r in zip(rows, timed_interleaved([(fn, arg) for _, fn in rows], repeat)):
+        results[name] = r
+        print(f'{name:55s} {r["median"] / 1e6:8.3f} M {unit} '
+              f'[{r["min"] / 1e6:.3f} .. {r["max"] / 1e6:.3f}]', flush=True)
+
+
 def budget_rows(args) -> dict:
     """Run the error budget's rows only (analyze and the core, white and every term on)."""
-    commit = subprocess.run(['git', 'rev-parse', '--short', 'HEAD'], cwd=ROOT,
-                            capture_output=True, text=True).stdout.strip()
-    results = {'stamp': stamp(), 'commit': commit, 'tree': str(ROOT),
-               'date': time.strftime('%Y-%m-%dT%H:%M:%SZ', time.gmtime()),
-               'cpu': cpu_model(), 'cores': os.cpu_count(), 'messages': args.messages,
+    results = {'stamp': stamp(), 'messages': args.messages,
                'compiled kernel': integrator_module._kernel is not None,
                'compiled budget kernel': getattr(budget_kernel, '_ckernel', None) is not None}
     with tempfile.TemporaryDirectory(dir=os.environ.get('CK_BENCH_TMP')) as tmp:
         single = Path(tmp) / 'single'
         make_bag(single, args.messages, False)
-        rows = [('analyze (single topic)', run_analyze),
-                ('analyze, every budget term on (single topic)', run_analyze_budget)]
-        for (name, _), r in zip(rows, timed_interleaved([(fn, single) for _, fn in rows],
-                                                        args.repeat)):
-            results[name] = r
-            print(f'{name:55s} {r["median"] / 1e6:8.3f} M msg/s '
-                  f'[{r["min"] / 1e6:.3f} .. {r["max"] / 1e6:.3f}]', flush=True)
-    inputs = _core_input(args.messages, False)
-    cores = [('core (integrate + moments on arrays)', run_core),
-             ('core, white, bound + covariance computed', run_core_outputs),
-             ('core, every budget term on, bound + covariance computed', run_core_budget_outputs),
-             ('core, every budget term on, bound + covariance + shares', run_core_budget)]
-    for (name, _), r in zip(cores, timed_interleaved([(fn, inputs) for _, fn in cores],
-                                                     args.repeat)):
-        results[name] = r
-        print(f'{name:55s} {r["median"] / 1e6:8.3f} M samples/s '
-              f'[{r["min"] / 1e6:.3f} .. {r["max"] / 1e6:.3f}]', flush=True)
+        _timed_rows([('analyze (single topic)', run_analyze),
+                     ('analyze, every budget term on (single topic)', run_analyze_budget)],
+                    single, args.repeat, 'msg/s', results)
+    _timed_rows([('core (integrate + moments on arrays)', run_core),
+                 ('core, white, bound + covariance computed', run_core_outputs),
+                 ('core, every budget term on, bound + covariance computed',
+                  run_core_budget_outputs),
+                 ('core, every budget term on, bound + covariance + shares', run_core_budget)],
+                _core_input(args.messages, False), args.repeat, 'samples/s', results)
     if args.json:
         Path(args.json).write_text(json.dumps(results, indent=1) + '\n')
     return 0
