@@ -518,17 +518,30 @@ def _decompress_chunk(body: bytes) -> bytes:
         raise BagError('damaged chunk record') from None
     if len(data) < length:
         raise BagError('truncated chunk')
+    return decompress(compression, data, {
+        '': bytes, 'lz4': lz4_decompress,
+        'zstd': lambda d: _zstd_decompressor().decompress(d, max_output_size=size)})
+
+
+def lz4_decompress(data) -> bytes:
+    """Decompress an LZ4 frame (lz4 imported when a bag needs it)."""
+    import lz4.frame
+    return lz4.frame.decompress(data)
+
+
+def decompress(compression: str, data, decoders: dict) -> bytes:
+    """
+    Return a chunk's bytes decoded by ``decoders[compression]`` (a function of the data).
+
+    :raises BagError: the compression is not among ``decoders``, or its decoder fails.
+    """
+    decode = decoders.get(compression)
+    if decode is None:
+        raise BagError(f'unsupported chunk compression {compression!r}')
     try:
-        if compression == '':
-            return bytes(data)
-        if compression == 'zstd':
-            return _zstd_decompressor().decompress(data, max_output_size=size)
-        if compression == 'lz4':
-            import lz4.frame
-            return lz4.frame.decompress(data)
+        return decode(data)
     except Exception as exc:
         raise BagError(f'chunk does not decompress ({compression}: {exc})') from None
-    raise BagError(f'unsupported chunk compression {compression!r}')
 
 
 class BagReader:

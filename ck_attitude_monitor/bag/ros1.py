@@ -22,7 +22,7 @@ from typing import Iterator, Optional
 import numpy as np
 
 from . import cdr
-from .bagio import Channel, MessageBatch
+from .bagio import Channel, decompress, lz4_decompress, MessageBatch
 from ..core.errors import BagError
 
 MAGIC = b'#ROSBAG V2.0\n'
@@ -82,18 +82,8 @@ def _connection(fields: dict, data: bytes) -> Channel:
     return Channel(cid, topic, ros2_type(ros1_type), 'ros1', meta)
 
 
-def _decompress(compression: str, data: bytes, size: int) -> bytes:
-    try:
-        if compression == 'none':
-            return data
-        if compression == 'bz2':
-            return bz2.decompress(data)
-        if compression == 'lz4':
-            import lz4.frame
-            return lz4.frame.decompress(data)
-    except Exception as exc:
-        raise BagError(f'chunk does not decompress ({compression}: {exc})') from None
-    raise BagError(f'unsupported chunk compression {compression!r}')
+#: the chunk compressions of ROS 1 bags
+_DECODERS = {'none': lambda data: data, 'bz2': bz2.decompress, 'lz4': lz4_decompress}
 
 
 class Ros1Scanner:
@@ -224,7 +214,7 @@ class Ros1Scanner:
                         if not complete:
                             batch = self._cut_chunk(compression, data, start)
                         else:
-                            records = _decompress(compression, data, _u32(fields, 'size'))
+                            records = decompress(compression, data, _DECODERS)
                             batch = self._parse_records(records)
                     elif not complete:
                         self.damage = f'truncated record at byte {start}'
