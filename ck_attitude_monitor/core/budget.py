@@ -46,7 +46,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 import math
-from typing import Callable, Optional
+from typing import Optional
 
 import numpy as np
 
@@ -622,9 +622,9 @@ class Budget:
         self.sigma = [s + d for s, d in zip(self.sigma, _sym_product(c, _with_half(x, c, wd)))]
 
     def steps_summary(self, stamps: np.ndarray, last_ns: int, q_first: tuple, att: np.ndarray,
-                      w: np.ndarray, prev: Optional[tuple]) -> Callable[[], tuple]:
+                      w: np.ndarray, prev: Optional[tuple]) -> tuple:
         """
-        Run n steps; return a function that gives the total ``(n, 6)`` and the traces' function.
+        Run n steps; return the total ``(n, 6)`` after each and a function giving the traces.
 
         ``stamps`` int64 ``(n,)`` (each step from the stamp before, ``last_ns`` for the first),
         ``q_first`` the attitude before the first step, ``att`` ``(n, 4)`` the attitudes after
@@ -638,14 +638,12 @@ class Budget:
         n = len(stamps)
         if not self.terms:                   # only what earlier settings left: constant
             traces, total = self.summary()
-            result = (np.tile(total, (n, 1)), lambda: np.tile(traces, (n, 1)))
-            return lambda: result
+            return np.tile(total, (n, 1)), lambda: np.tile(traces, (n, 1))
         if self._state is None:
             h = np.diff(stamps, prepend=last_ns) / NS_PER_S
             traces, total = self._steps_numpy(h, np.vstack([q_first, att[:-1]]), att,
                                               mean_rates(w, prev))
-            result = (total, lambda: traces)
-            return lambda: result
+            return total, lambda: traces
         args = (np.ascontiguousarray(stamps, dtype=np.int64), int(last_ns),
                 np.array(q_first, dtype=float), np.ascontiguousarray(att, dtype=float),
                 np.array(w, dtype=float, order='C'),
@@ -658,7 +656,7 @@ class Budget:
             self._kernel.batch(start.copy(), *args, np.empty((n, 6)), out)
             return out
         self._kernel.batch(self._state, *args, total, None)
-        return lambda: (total, traces)
+        return total, traces
 
     def _steps_numpy(self, h, q_before, q_after, w) -> tuple:
         c0 = rotation_components(*q_before.T)

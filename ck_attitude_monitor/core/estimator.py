@@ -45,7 +45,7 @@ import copy
 from dataclasses import dataclass, field
 import enum
 import math
-from typing import Callable, NamedTuple, Optional
+from typing import NamedTuple, Optional
 
 import numpy as np
 
@@ -687,7 +687,7 @@ class AttitudeEstimator:
         q_first = self.integrator.attitude
         seg = self._segment
         att = self.integrator.update_many(st, w)
-        budget_sums = self._start_budget(st, w, q_first, att) if self._budget.engaged else None
+        budget_sums = self._run_budget(st, w, q_first, att) if self._budget.engaged else None
         if self._model.uses_motion:
             dt = np.diff(st, prepend=self._last_ns) / NS_PER_S
             q_before = np.vstack([q_first, att[:-1]])
@@ -705,12 +705,12 @@ class AttitudeEstimator:
         return BatchResult(a + idx, st, att, m2, m4, phi2, valid, [bound], [covariance],
                            [shares])
 
-    def _start_budget(self, st: np.ndarray, w: np.ndarray, q_first: tuple,
-                      att: np.ndarray) -> Callable[[], tuple]:
+    def _run_budget(self, st: np.ndarray, w: np.ndarray, q_first: tuple,
+                    att: np.ndarray) -> tuple:
         """
-        Start the budget's steps over a span; return a function that gives ``(total, traces)``.
+        Run the budget's steps over a span: the total ``(n, 6)`` and the traces' function.
 
-        The steps run now; the traces (the shares) only when that function's are read.
+        The traces (the shares) are computed only when they are read.
         """
         interval = self.integrator.semantics is RateSemantics.INTERVAL
         return self._budget.steps_summary(st, self._last_ns, q_first, att, w,
@@ -735,7 +735,7 @@ class AttitudeEstimator:
 
     def _predict_arrays(self, st: np.ndarray, n_before: int, cum_i2: np.ndarray,
                         cum_rot: list, cum_tensor: list,
-                        budget_sums: Optional[Callable[[], tuple]]) -> tuple:
+                        budget_sums: Optional[tuple]) -> tuple:
         """Vectorised twin of :meth:`prediction` for the samples of one span."""
         cfg = self.config
         if cfg.noise_model == 'angle_white':         # T may follow the measured period
@@ -802,7 +802,7 @@ class AttitudeEstimator:
         ``(offset, iso)`` (else None): then bound and covariance take one compiled pass.
         """
         white_covariance, white_iso = white
-        b6, traces = budget_sums()
+        b6, traces = budget_sums
         extra = b6[:, 0] + b6[:, 3]
         extra += b6[:, 5]
         total_phi2 = phi2 + extra
