@@ -8,7 +8,7 @@ of Gaussian inputs, so e is Gaussian with the covariance ``Sigma = sum of the te
 
 Discretisation (the same for every term, step-exact for it): over a step of length h between
 two accepted samples, C is the mean ``Cb = (C(q_before) + C(q_after)) / 2`` of the attitudes at
-its ends and w the step's mean rate ``wb`` (given by the caller). Each term's covariance is
+its ends and w the step's mean rate ``wb`` (:func:`mean_rates`). Each term's covariance is
 advanced by an exact increment of the form ``dSigma = Cb X^T + X Cb^T + Cb diag(W) Cb^T``, with
 ``X`` (3x3) and ``W`` (3) from the term's running sums *before* the step; the terms' X and W
 add, so the total ``Sigma`` costs one such update a step (computed as ``Cb Y^T + Y Cb^T``,
