@@ -12,13 +12,14 @@ setup(
     packages=find_packages(exclude=['test', 'test.*']),
     # the compiled kernels of the integrator and of the error budget; without a compiler the
     # package still works (numpy / Python paths), see core/integrator.py and core/budget.py
-    # (no FMA contraction: the kernels repeat the Python formulas' rounding; -O3 vectorises the
-    # budget's 3x3 loops without reordering any sum)
+    # (no FMA contraction: the kernels repeat the Python formulas' rounding, element by element
+    # in _budget.c's vector loops; no errno from sqrt, so that it vectorises)
     ext_modules=[Extension(f'ck_attitude_monitor.core.{name}',
                            [f'ck_attitude_monitor/core/{name}.c'],
                            extra_compile_args=flags, optional=True)
                  for name, flags in (('_kernel', ['-O2']),
-                                     ('_budget', ['-O3', '-ffp-contract=off']))],
+                                     ('_budget', ['-O3', '-ffp-contract=off',
+                                                  '-fno-math-errno']))],
     package_data={'ck_attitude_monitor.core': ['data/*.npz']},
     include_package_data=True,
     data_files=[

@@ -390,6 +390,56 @@ def test_compiled_budget_equals_the_python_path(rng, monkeypatch, batch):
     assert np.all(compiled[:, -5:].max(axis=0) > 0)        # every term contributed
 
 
+@pytest.mark.skipif(budget_module._ckernel is None, reason='the budget kernel is not built')
+@pytest.mark.parametrize('batch', [False, True], ids=['streaming', 'batch'])
+def test_kernel_instruction_sets_give_the_same_numbers(rng, batch):
+    """
+    The kernel's AVX2 and baseline loops give the same outputs, bit for bit.
+
+    (Both run the same element-wise operations without FMA; on a CPU without AVX2 only the
+    baseline can run, and this test compares it with itself after a second run.)
+    """
+    kernel = budget_module._ckernel
+    stamps, rates = dirty_stream(rng)
+    n = len(stamps)
+    m = rng.normal(size=(n, 3, 3)) * rng.uniform(1e-7, 1.0, (n, 1, 1))
+    b6 = np.einsum('nij,nkj->nik', m, m).reshape(n, 9)[:, [0, 1, 2, 4, 5, 8]].copy()
+    b6[:7] = 0.0
+    b6[7:9, 0] = np.nan
+    offset, iso = np.zeros(9), rng.uniform(0.0, 1e-6, n)
+    iso[:7] = 0.0                        # zero covariances: bound 0
+    before = kernel.set_isa(None)
+    outs = []
+    try:
+        for isa in ('baseline', 'avx2'):
+            try:
+                kernel.set_isa(isa)
+            except ValueError:           # no AVX2 here: the baseline again
+                kernel.set_isa('baseline')
+            cov9 = np.empty((n, 9))
+            outs.append((run_changes(stamps, rates, batch),
+                         gchi.bound_iso_rows(0.99, b6, offset, iso, cov9), cov9))
+    finally:
+        kernel.set_isa(before)
+    for a, b in zip(*outs):
+        assert np.array_equal(a, b, equal_nan=True)
+    assert (outs[0][1][:7] == 0.0).all() and (outs[0][1][9:] > 0.0).all()
+
+
+def test_set_isa_rejects_unknown_names():
+    if budget_module._ckernel is None:
+        pytest.skip('the budget kernel is not built')
+    kernel = budget_module._ckernel
+    before = kernel.set_isa('baseline')
+    try:
+        assert kernel.set_isa(None) == 'baseline'
+        with pytest.raises(ValueError, match='baseline'):
+            kernel.set_isa('avx512')
+        assert kernel.set_isa(None) == 'baseline'
+    finally:
+        kernel.set_isa(before)
+
+
 def test_all_zero_budget_is_bit_identical_to_no_budget(rng):
     stamps, rates = dirty_stream(rng)
     a = feed(AttitudeEstimator(EstimatorConfig()), stamps, rates, budget=True)

@@ -9,6 +9,13 @@
  * Gauss-Markov decay is step-exact (e^{-h/tau}, beta - 1 + e^{-beta} by its Taylor series below
  * 0.1). The tests check this kernel against the Python streaming and numpy batch paths to 1e-12.
  *
+ * The loops run on vectors of four doubles (GCC vector extensions): a step on the columns of
+ * its 3x3 matrices, the bound on four rows at a time. Each entry sees the element-wise
+ * operations of the Python formulas; only the sums of a Frobenius product and of the symmetric
+ * product run in another order (rounding, ~1e-16). They are compiled twice, for AVX2 and for
+ * the baseline instruction set, and the CPU picks at import (set_isa for the tests): no FMA in
+ * either (-ffp-contract=off), so both give the same numbers, bit for bit.
+ *
  * All state lives in one float64 buffer (layout below, mirrored by budget.py): the parameters,
  * the terms' running sums, the total covariance and the frozen traces of earlier settings.
  * Arrays come through the buffer protocol (C-contiguous float64), no numpy headers.
@@ -41,37 +48,6 @@
 #define TERMS 5
 
 #define SERIES_BETA 0.1
-
-/* budget.rotation_components: row-major C (world from body) of (w, x, y, z) */
-static void rotation(const double *q, double *c)
-{
-    double w = q[0], x = q[1], y = q[2], z = q[3];
-    double xx = x * x, yy = y * y, zz = z * z;
-    double xy = x * y, xz = x * z, yz = y * z, wx = w * x, wy = w * y, wz = w * z;
-    c[0] = 1.0 - 2.0 * (yy + zz);
-    c[1] = 2.0 * (xy - wz);
-    c[2] = 2.0 * (xz + wy);
-    c[3] = 2.0 * (xy + wz);
-    c[4] = 1.0 - 2.0 * (xx + zz);
-    c[5] = 2.0 * (yz - wx);
-    c[6] = 2.0 * (xz - wy);
-    c[7] = 2.0 * (yz + wx);
-    c[8] = 1.0 - 2.0 * (xx + yy);
-}
-
-/* budget._sym_product: six entries of a b^T + b a^T */
-static void sym_product(const double *a, const double *b, double *out)
-{
-    double d00 = a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
-    double d11 = a[3] * b[3] + a[4] * b[4] + a[5] * b[5];
-    double d22 = a[6] * b[6] + a[7] * b[7] + a[8] * b[8];
-    out[0] = d00 + d00;
-    out[1] = a[0] * b[3] + a[1] * b[4] + a[2] * b[5] + b[0] * a[3] + b[1] * a[4] + b[2] * a[5];
-    out[2] = a[0] * b[6] + a[1] * b[7] + a[2] * b[8] + b[0] * a[6] + b[1] * a[7] + b[2] * a[8];
-    out[3] = d11 + d11;
-    out[4] = a[3] * b[6] + a[4] * b[7] + a[5] * b[8] + b[3] * a[6] + b[4] * a[7] + b[5] * a[8];
-    out[5] = d22 + d22;
-}
 
 /* budget._dot9: Frobenius product */
 static double dot9(const double *a, const double *b)
@@ -118,109 +94,286 @@ static void gm_weights(double tau, double h, Weights *wt)
     wt->quad = 2.0 * tau * tau * beta_minus_one_plus_exp(beta);
 }
 
-/* misalignment: g_ij = int C[:, i] w_j, (i, j) off-diagonal in the order of budget._OFFDIAG */
-static const int OFF_I[6] = {0, 0, 1, 1, 2, 2};
+/* misalignment: g_ij = int C[:, i] w_j, (i, j) off-diagonal in the order of budget._OFFDIAG:
+ * pair m has i = m / 2 and j = OFF_J[m] */
 static const int OFF_J[6] = {1, 2, 0, 2, 0, 1};
 
-/* One step (Budget.step) given C at the step's ends: the terms that are on, in their order,
- * each adding to the step's X and W from its sums before the step, then the total. ``wt``
- * caches the Gauss-Markov weights of the last step length (kept while it repeats). */
-static void step_c(double *s, double h, const double *c0, const double *c1, const double *w,
-                   Weights *wt)
+/* -- the step on column vectors ------------------------------------------------------------
+ * A 3x3 matrix is held as its three columns, each a vector of four doubles (rows 0..2, lane 3
+ * zero); a step's operations are the element-wise ones of budget.py on whole columns, so each
+ * entry sees the same operations as in the Python formulas (only the sums of the Frobenius
+ * products and of C Y^T + Y C^T run in another order: rounding). The running sums stay in
+ * vectors for a whole batch and go back to the state buffer (its row-major layout) at its end. */
+typedef double v4 __attribute__((vector_size(32)));
+typedef long long v4i __attribute__((vector_size(32)));
+#define INLINE static inline __attribute__((always_inline))
+
+/* Which instruction set runs the loops: AVX2 where the CPU has it, else the baseline (SSE2 on
+ * x86-64, NEON on ARM); both run the same element-wise operations, so the numbers are the same
+ * (set_isa lets the tests run both). */
+static int use_avx2 = 0;
+#if defined(__x86_64__) && defined(__GNUC__)
+#define AVX2 __attribute__((target("avx2")))
+#define HAS_AVX2() __builtin_cpu_supports("avx2")
+#else                                        /* elsewhere (ARM: NEON): the baseline only */
+#define AVX2
+#define HAS_AVX2() 0
+#endif
+
+typedef struct {
+    v4 a[3], k[3], hm[3], gsf[3], gmis[6], sig[3];
+    double rw_t, rw_tr, gm_tr;
+    int on[TERMS];
+} VState;
+
+INLINE double hsum3(v4 v)
 {
-    double c[9], x[9] = {0.0}, wd[3] = {0.0}, d[6], cc = 0.0;
-    for (int k = 0; k < 9; k++)
-        c[k] = 0.5 * (c0[k] + c1[k]);
-    if (s[P_ON + 1] || s[P_ON + 2])
-        cc = dot9(c, c);                           /* shared by the two traces below */
-    if (s[P_ON]) {                                           /* BiasTerm */
-        double *a = s + S_BIAS_A;
-        double hv[3] = {h * s[P_VB], h * s[P_VB + 1], h * s[P_VB + 2]};
-        for (int i = 0; i < 9; i += 3)
-            for (int j = 0; j < 3; j++)
-                x[i + j] = x[i + j] + hv[j] * a[i + j];
-        for (int j = 0; j < 3; j++)
-            wd[j] = wd[j] + h * hv[j];
-        for (int k = 0; k < 9; k++)
-            a[k] = a[k] + h * c[k];
+    return (v[0] + v[1]) + v[2];
+}
+
+/* column j of a row-major 3x3 at m (lane 3 zero); and back */
+INLINE v4 column(const double *m, int j, int stride)
+{
+    return (v4){m[j], m[stride + j], m[2 * stride + j], 0.0};
+}
+
+INLINE void put_column(v4 v, double *m, int j, int stride)
+{
+    m[j] = v[0];
+    m[stride + j] = v[1];
+    m[2 * stride + j] = v[2];
+}
+
+static void vstate_load(const double *s, VState *v)
+{
+    for (int t = 0; t < TERMS; t++)
+        v->on[t] = s[P_ON + t] != 0.0;
+    for (int j = 0; j < 3; j++) {
+        v->a[j] = column(s + S_BIAS_A, j, 3);
+        v->k[j] = column(s + S_RW_K, j, 3);
+        v->hm[j] = column(s + S_GM_H, j, 3);
+        v->gsf[j] = column(s + S_SF_G, j, 3);
     }
-    if (s[P_ON + 1]) {                                       /* RandomWalkTerm */
-        double q = s[P_Q], t0 = s[S_RW_T], *kmat = s + S_RW_K;
+    for (int m = 0; m < 6; m++)
+        v->gmis[m] = column(s + S_MIS_G, m, 6);
+    const double *sg = s + S_SIGMA;             /* (xx, xy, xz, yy, yz, zz) */
+    v->sig[0] = (v4){sg[0], sg[1], sg[2], 0.0};
+    v->sig[1] = (v4){sg[1], sg[3], sg[4], 0.0};
+    v->sig[2] = (v4){sg[2], sg[4], sg[5], 0.0};
+    v->rw_t = s[S_RW_T];
+    v->rw_tr = s[S_RW_TR];
+    v->gm_tr = s[S_GM_TR];
+}
+
+/* the six entries of the total: its lower triangle by columns (= the upper one by rows) */
+INLINE void sigma_six(const VState *v, double *out)
+{
+    out[0] = v->sig[0][0];
+    out[1] = v->sig[0][1];
+    out[2] = v->sig[0][2];
+    out[3] = v->sig[1][1];
+    out[4] = v->sig[1][2];
+    out[5] = v->sig[2][2];
+}
+
+static void vstate_store(const VState *v, double *s)
+{
+    for (int j = 0; j < 3; j++) {
+        put_column(v->a[j], s + S_BIAS_A, j, 3);
+        put_column(v->k[j], s + S_RW_K, j, 3);
+        put_column(v->hm[j], s + S_GM_H, j, 3);
+        put_column(v->gsf[j], s + S_SF_G, j, 3);
+    }
+    for (int m = 0; m < 6; m++)
+        put_column(v->gmis[m], s + S_MIS_G, m, 6);
+    sigma_six(v, s + S_SIGMA);
+    s[S_RW_T] = v->rw_t;
+    s[S_RW_TR] = v->rw_tr;
+    s[S_GM_TR] = v->gm_tr;
+}
+
+/* budget.rotation_components of (w, x, y, z) as columns, in registers: column j is
+ * base + sign * (2 (P + R)) with P, R the lanes' products (the same operations per entry) */
+#if defined(__clang__)
+#define PICK(q, a, b, c, d) __builtin_shufflevector((q), (q), a, b, c, d)
+#else
+#define PICK(q, a, b, c, d) __builtin_shuffle((q), (v4i){a, b, c, d})
+#endif
+
+INLINE void rotation_columns(const double *quat, v4 *c)
+{
+    v4 q;
+    memcpy(&q, quat, sizeof(q));
+    v4 p0 = PICK(q, 2, 1, 1, 0) * PICK(q, 2, 2, 3, 0);      /* yy, xy, xz */
+    v4 r0 = PICK(q, 3, 0, 0, 0) * (PICK(q, 3, 3, 2, 0) * (v4){1, 1, -1, 0});
+    v4 p1 = PICK(q, 1, 1, 2, 0) * PICK(q, 2, 1, 3, 0);      /* xy, xx, yz */
+    v4 r1 = PICK(q, 0, 3, 0, 0) * (PICK(q, 3, 3, 1, 0) * (v4){-1, 1, 1, 0});
+    v4 p2 = PICK(q, 1, 2, 1, 0) * PICK(q, 3, 3, 1, 0);      /* xz, yz, xx */
+    v4 r2 = PICK(q, 0, 0, 2, 0) * (PICK(q, 2, 1, 2, 0) * (v4){1, -1, 1, 0});
+    c[0] = (v4){1, 0, 0, 0} + (v4){-1, 1, 1, 0} * (2.0 * (p0 + r0));
+    c[1] = (v4){0, 1, 0, 0} + (v4){1, -1, 1, 0} * (2.0 * (p1 + r1));
+    c[2] = (v4){0, 0, 1, 0} + (v4){1, 1, -1, 0} * (2.0 * (p2 + r2));
+}
+
+/* Frobenius product of two column-held matrices */
+INLINE double vdot9(const v4 *a, const v4 *b)
+{
+    return hsum3(a[0] * b[0] + a[1] * b[1] + a[2] * b[2]);
+}
+
+/* One step (Budget.step): C at the step's ends c0, c1, mean rate w; the terms that are on, in
+ * their order, add to X and W from their sums before the step, then the total takes
+ * dSigma = C Y^T + Y C^T, Y = X + C diag(W) / 2. ``wt`` caches the Gauss-Markov weights. */
+INLINE void vstep(VState *v, const double *s, double h,
+                                                        const v4 *c0, const v4 *c1,
+                                                        const double *w, Weights *wt)
+{
+    v4 c[3], x[3] = {{0.0}}, zero = {0.0};
+    double wd[3] = {0.0, 0.0, 0.0}, cc = 0.0;
+    for (int j = 0; j < 3; j++)
+        c[j] = 0.5 * (c0[j] + c1[j]);
+    if (v->on[1] || v->on[2])
+        cc = vdot9(c, c);                          /* shared by the two traces below */
+    if (v->on[0]) {                                          /* BiasTerm */
+        for (int j = 0; j < 3; j++) {
+            double hv = h * s[P_VB + j];
+            x[j] = zero + hv * v->a[j];
+            wd[j] = wd[j] + h * hv;
+            v->a[j] = v->a[j] + h * c[j];
+        }
+    }
+    if (v->on[1]) {                                          /* RandomWalkTerm */
+        double q = s[P_Q], t0 = v->rw_t;
         double g = h * h * (3.0 * t0 + h) / 6.0;
-        double qh = q * h, wq = 2.0 * q * g;
-        for (int k = 0; k < 9; k++)
-            x[k] = x[k] + qh * kmat[k];
-        for (int j = 0; j < 3; j++)
+        double qh = q * h, wq = 2.0 * q * g, kk = h * (t0 + 0.5 * h);
+        for (int j = 0; j < 3; j++) {
+            x[j] = x[j] + qh * v->k[j];
             wd[j] = wd[j] + wq;
-        s[S_RW_TR] += q * (h * (2.0 * dot9(c, kmat)) + 2.0 * g * cc);
-        double kk = h * (t0 + 0.5 * h);
-        for (int k = 0; k < 9; k++)
-            kmat[k] = kmat[k] + kk * c[k];
-        s[S_RW_T] = t0 + h;
+        }
+        v->rw_tr += q * (h * (2.0 * vdot9(c, v->k)) + 2.0 * g * cc);
+        for (int j = 0; j < 3; j++)
+            v->k[j] = v->k[j] + kk * c[j];
+        v->rw_t = t0 + h;
     }
-    if (s[P_ON + 2]) {                                       /* GaussMarkovTerm */
+    if (v->on[2]) {                                          /* GaussMarkovTerm */
         if (wt->h != h)
             gm_weights(s[P_TAU], h, wt);
-        double v = s[P_VGM], *hm = s + S_GM_H;
-        double vg = v * wt->grow, vq = v * wt->quad;
-        for (int k = 0; k < 9; k++)
-            x[k] = x[k] + vg * hm[k];
-        for (int j = 0; j < 3; j++)
+        double gv = s[P_VGM], vg = gv * wt->grow, vq = gv * wt->quad;
+        for (int j = 0; j < 3; j++) {
+            x[j] = x[j] + vg * v->hm[j];
             wd[j] = wd[j] + vq;
-        s[S_GM_TR] += v * (wt->grow * (2.0 * dot9(c, hm)) + wt->quad * cc);
-        for (int k = 0; k < 9; k++)
-            hm[k] = wt->decay * hm[k] + wt->grow * c[k];
-    }
-    if (s[P_ON + 3]) {                                       /* ScaleFactorTerm */
-        double *g = s + S_SF_G, vh = s[P_VSF] * h;
-        double vw[3] = {vh * w[0], vh * w[1], vh * w[2]};
-        double hw[3] = {h * w[0], h * w[1], h * w[2]};
-        for (int i = 0; i < 9; i += 3)
-            for (int j = 0; j < 3; j++)
-                x[i + j] = x[i + j] + vw[j] * g[i + j];
+        }
+        v->gm_tr += gv * (wt->grow * (2.0 * vdot9(c, v->hm)) + wt->quad * cc);
         for (int j = 0; j < 3; j++)
-            wd[j] = wd[j] + vw[j] * (h * w[j]);
-        for (int i = 0; i < 9; i += 3)
-            for (int j = 0; j < 3; j++)
-                g[i + j] = g[i + j] + c[i + j] * hw[j];
+            v->hm[j] = wt->decay * v->hm[j] + wt->grow * c[j];
     }
-    if (s[P_ON + 4]) {                                       /* MisalignmentTerm */
-        double *g = s + S_MIS_G, vh = s[P_VMIS] * h;
+    if (v->on[3]) {                                          /* ScaleFactorTerm */
+        double vh = s[P_VSF] * h;
+        for (int j = 0; j < 3; j++) {
+            double vw = vh * w[j];
+            x[j] = x[j] + vw * v->gsf[j];
+            wd[j] = wd[j] + vw * (h * w[j]);
+            v->gsf[j] = v->gsf[j] + c[j] * (h * w[j]);
+        }
+    }
+    if (v->on[4]) {                                          /* MisalignmentTerm */
+        double vh = s[P_VMIS] * h;
         double vw[3] = {vh * w[0], vh * w[1], vh * w[2]};
         double hw[3] = {h * w[0], h * w[1], h * w[2]};
-        double xm[9] = {0.0};
-        for (int k = 0; k < 3; k++)
-            for (int m = 0; m < 6; m++)
-                xm[3 * k + OFF_I[m]] = xm[3 * k + OFF_I[m]] + vw[OFF_J[m]] * g[6 * k + m];
-        for (int k = 0; k < 9; k++)
-            x[k] = x[k] + xm[k];
+        for (int i = 0; i < 3; i++) {                /* pairs 2 i, 2 i + 1: columns i */
+            int m0 = 2 * i, m1 = 2 * i + 1;
+            v4 xm = zero + vw[OFF_J[m0]] * v->gmis[m0];
+            xm = xm + vw[OFF_J[m1]] * v->gmis[m1];
+            x[i] = x[i] + xm;
+            v->gmis[m0] = v->gmis[m0] + c[i] * hw[OFF_J[m0]];
+            v->gmis[m1] = v->gmis[m1] + c[i] * hw[OFF_J[m1]];
+        }
         double w0 = w[0] * w[0], w1 = w[1] * w[1], w2 = w[2] * w[2];
         wd[0] = wd[0] + vh * (h * (w1 + w2));
         wd[1] = wd[1] + vh * (h * (w0 + w2));
         wd[2] = wd[2] + vh * (h * (w0 + w1));
-        for (int k = 0; k < 3; k++)
-            for (int m = 0; m < 6; m++)
-                g[6 * k + m] = g[6 * k + m] + c[3 * k + OFF_I[m]] * hw[OFF_J[m]];
     }
-    /* C X^T + X C^T + C diag(W) C^T = C Y^T + Y C^T with Y = X + C diag(W) / 2 */
-    double half[3] = {0.5 * wd[0], 0.5 * wd[1], 0.5 * wd[2]};
-    for (int i = 0; i < 9; i += 3)
-        for (int j = 0; j < 3; j++)
-            x[i + j] = x[i + j] + half[j] * c[i + j];
-    sym_product(c, x, d);
-    double *sigma = s + S_SIGMA;
-    for (int k = 0; k < 6; k++)
-        sigma[k] = sigma[k] + d[k];
+    for (int j = 0; j < 3; j++)
+        x[j] = x[j] + (0.5 * wd[j]) * c[j];
+    for (int b = 0; b < 3; b++) {                     /* column b of C Y^T + Y C^T */
+        v4 d = c[0] * x[0][b];
+        d = d + c[1] * x[1][b];
+        d = d + c[2] * x[2][b];
+        d = d + x[0] * c[0][b];
+        d = d + x[1] * c[1][b];
+        d = d + x[2] * c[2][b];
+        v->sig[b] = v->sig[b] + d;
+    }
 }
 
-/* One step between attitudes (w, x, y, z). */
+static void traces_now(const double *s, double *tr);
+
+/* n steps (py_batch): load the sums, run, store them; the total after each step into total,
+ * and each term's trace into traces unless it is NULL. Compiled for AVX2 and for the baseline
+ * (the same element-wise operations, no FMA: the same numbers). */
+INLINE void run_steps(
+    double *s, const long long *st, long long before, const double *q_first, const double *att,
+    const double *w, const double *prev, double *total, double *traces, Py_ssize_t n)
+{
+    double local[STATE_SIZE];                /* a private copy: no aliasing with the outputs */
+    VState v;
+    v4 c0[3], c1[3];                         /* C at the step's ends; the end is reused */
+    Weights wt = {NAN, 0.0, 0.0, 0.0};
+    memcpy(local, s, sizeof(local));
+    vstate_load(local, &v);
+    rotation_columns(q_first, c0);
+    for (Py_ssize_t k = 0; k < n; k++) {
+        double h = (double)(st[k] - before) / 1e9;         /* np.diff(...) / NS_PER_S */
+        double mean[3];
+        const double *rate = w + 3 * k;
+        if (prev != NULL) {                                 /* budget.mean_rates */
+            const double *p = k ? w + 3 * (k - 1) : prev;
+            for (int i = 0; i < 3; i++)
+                mean[i] = (p[i] + rate[i]) * 0.5;
+            rate = mean;
+        }
+        before = st[k];
+        rotation_columns(att + 4 * k, c1);
+        vstep(&v, local, h, c0, c1, rate, &wt);
+        for (int j = 0; j < 3; j++)
+            c0[j] = c1[j];
+        sigma_six(&v, total + 6 * k);
+        if (traces != NULL) {
+            vstate_store(&v, local);
+            traces_now(local, traces + TERMS * k);
+        }
+    }
+    vstate_store(&v, local);
+    memcpy(s, local, sizeof(local));
+}
+
+/* run_steps without traces (the loop the offline path runs) and with them (the shares) */
+#define RUN_BATCH_BODY                                                                      \
+    {                                                                                       \
+        if (traces == NULL)                                                                 \
+            run_steps(s, st, before, q_first, att, w, prev, total, NULL, n);                \
+        else                                                                                \
+            run_steps(s, st, before, q_first, att, w, prev, total, traces, n);              \
+    }
+#define RUN_BATCH_ARGS                                                                      \
+    (double *s, const long long *st, long long before, const double *q_first,              \
+     const double *att, const double *w, const double *prev, double *total, double *traces, \
+     Py_ssize_t n)
+
+AVX2 static void run_batch_avx2 RUN_BATCH_ARGS RUN_BATCH_BODY
+static void run_batch_baseline RUN_BATCH_ARGS RUN_BATCH_BODY
+
+/* One step between attitudes (w, x, y, z) (py_step). */
 static void step(double *s, double h, const double *qb, const double *qa, const double *w)
 {
-    double c0[9], c1[9];
+    VState v;
+    v4 c0[3], c1[3];
     Weights wt = {NAN, 0.0, 0.0, 0.0};
-    rotation(qb, c0);
-    rotation(qa, c1);
-    step_c(s, h, c0, c1, w, &wt);
+    vstate_load(s, &v);
+    rotation_columns(qb, c0);
+    rotation_columns(qa, c1);
+    vstep(&v, s, h, c0, c1, w, &wt);
+    vstate_store(&v, s);
 }
 
 /* Each term's trace now (frozen traces included; the sums' part only for a term that is on). */
@@ -245,49 +398,76 @@ static void traces_now(const double *s, double *tr)
                               + dot9(s + S_MIS_G + 9, s + S_MIS_G + 9));
 }
 
-/* gchi.eigvalsh3 up to the angle (same operations): q, p and the clipped r of one matrix
- * (six entries); the eigenvalues are then q + 2 p c and q - p (c + sqrt(3) sin) with
- * c = cos(acos(r) / 3), which the caller takes from numpy's vectorised trigonometry. */
-static void prep_one(const double *cv, double *q_out, double *p_out, double *r_out)
+/* -- the bound, four rows at a time (the element-wise operations of gchi.eigvalsh3 and
+ * QuantileTable.lookup on each lane; a short tail runs through a padded block) ------------ */
+INLINE v4 select4(v4i mask, v4 yes, v4 no)
 {
-    double xx = cv[0], xy = cv[1], xz = cv[2], yy = cv[3], yz = cv[4], zz = cv[5];
-    double q = (xx + yy + zz) / 3.0;
-    double p1 = xy * xy + xz * xz + yz * yz;
-    double a = xx - q, b = yy - q, d = zz - q;
-    double p = sqrt((a * a + b * b + d * d + 2.0 * p1) / 6.0);
-    double safe = p > 0 ? p : 1.0;
-    double det = (a * (b * d - yz * yz) - xy * (xy * d - yz * xz) + xz * (xy * yz - b * xz));
-    double r = det / (2.0 * (safe * safe * safe));
-    *r_out = r < -1.0 ? -1.0 : (r > 1.0 ? 1.0 : r);          /* as np.clip: NaN stays NaN */
-    *q_out = q;
-    *p_out = p;
+    return (v4)(((v4i)yes & mask) | ((v4i)no & ~mask));
 }
 
-/* The rest of gchi.eigvalsh3 from c, then QuantileTable.lookup (bilinear): the bound. */
-static double finish_one(const double *table, int points, double q, double p, double c)
+INLINE v4 sqrt4(v4 x)
+{
+    v4 r;
+    for (int l = 0; l < 4; l++)
+        r[l] = sqrt(x[l]);
+    return r;
+}
+
+/* gchi.eigvalsh3 up to the angle: q, p and the clipped r of four matrices (six entries each:
+ * cv[m] holds entry m of the four); the eigenvalues are then q + 2 p c and q - p (c + sqrt(3)
+ * sin) with c = cos(acos(r) / 3), which the caller takes from numpy's vectorised trigonometry. */
+INLINE void prep4(const v4 *cv, v4 *q_out, v4 *p_out, v4 *r_out)
+{
+    v4 xx = cv[0], xy = cv[1], xz = cv[2], yy = cv[3], yz = cv[4], zz = cv[5];
+    v4 zero = {0.0}, one = zero + 1.0;
+    v4 q = (xx + yy + zz) / 3.0;
+    v4 p1 = xy * xy + xz * xz + yz * yz;
+    v4 a = xx - q, b = yy - q, d = zz - q;
+    v4 p = sqrt4((a * a + b * b + d * d + 2.0 * p1) / 6.0);
+    v4 safe = select4(p > zero, p, one);
+    v4 det = (a * (b * d - yz * yz) - xy * (xy * d - yz * xz) + xz * (xy * yz - b * xz));
+    v4 r = det / (2.0 * (safe * safe * safe));
+    r = select4(r < -one, -one, select4(r > one, one, r));  /* as np.clip: NaN stays NaN */
+    *q_out = q;
+    *p_out = p;
+    *r_out = r;
+}
+
+/* The rest of gchi.eigvalsh3 from c, then QuantileTable.lookup (bilinear): four bounds. */
+INLINE v4 finish4(const double *table, int points, v4 q, v4 p, v4 c)
 {
     static const double SQRT3 = 1.7320508075688772;          /* math.sqrt(3.0) */
-    double sn = 1.0 - c * c;
-    sn = sqrt(sn > 0.0 ? sn : 0.0);
-    double e1 = q + 2.0 * p * c;
-    double e3 = q - p * (c + SQRT3 * sn);                    /* 2 p cos(phi + 2 pi / 3) */
-    double e2 = 3.0 * q - e1 - e3;
-    if (!(e1 > 0))
-        return 0.0;
-    int scale = points - 1;
-    double ra = e2 / e1, rb = e3 / e1;
-    if (ra != ra || rb != rb)                                /* not finite: no index */
-        return NAN;
-    double fa = (ra < 0.0 ? 0.0 : (ra > 1.0 ? 1.0 : ra)) * scale;
-    double fb = (rb < 0.0 ? 0.0 : (rb > 1.0 ? 1.0 : rb)) * scale;
-    int ia = (int)fa, ib = (int)fb;
-    ia = ia < scale - 1 ? ia : scale - 1;
-    ib = ib < scale - 1 ? ib : scale - 1;
-    double ta = fa - ia, tb = fb - ib;
-    const double *t0 = table + ia * points + ib, *t1 = t0 + points;
-    double v = ((1 - ta) * ((1 - tb) * t0[0] + tb * t0[1])
-                + ta * ((1 - tb) * t1[0] + tb * t1[1]));
-    return sqrt(e1 > 0.0 ? e1 : 0.0) * v;
+    v4 zero = {0.0}, one = zero + 1.0;
+    v4 sn = one - c * c;
+    sn = sqrt4(select4(sn > zero, sn, zero));
+    v4 e1 = q + 2.0 * p * c;
+    v4 e3 = q - p * (c + SQRT3 * sn);                        /* 2 p cos(phi + 2 pi / 3) */
+    v4 e2 = 3.0 * q - e1 - e3;
+    v4i live = e1 > zero;
+    v4 ra = e2 / e1, rb = e3 / e1;
+    v4i nan = (ra != ra) | (rb != rb);                       /* not finite: no index */
+    v4i unused = nan | ~live;
+    double scale = points - 1;
+    v4 fa = select4(ra < zero, zero, select4(ra > one, one, ra)) * scale;
+    v4 fb = select4(rb < zero, zero, select4(rb > one, one, rb)) * scale;
+    fa = select4(unused, zero, fa);
+    fb = select4(unused, zero, fb);
+    v4 ta, tb, t00, t01, t10, t11;
+    for (int l = 0; l < 4; l++) {                            /* the cell of each lane */
+        int ia = (int)fa[l], ib = (int)fb[l];
+        ia = ia < points - 2 ? ia : points - 2;
+        ib = ib < points - 2 ? ib : points - 2;
+        ta[l] = fa[l] - ia;
+        tb[l] = fb[l] - ib;
+        const double *t0 = table + ia * points + ib, *t1 = t0 + points;
+        t00[l] = t0[0];
+        t01[l] = t0[1];
+        t10[l] = t1[0];
+        t11[l] = t1[1];
+    }
+    v4 v = ((1 - ta) * ((1 - tb) * t00 + tb * t01) + ta * ((1 - tb) * t10 + tb * t11));
+    v4 bound = sqrt4(select4(live, e1, zero)) * v;
+    return select4(live, select4(nan, zero + NAN, bound), zero);
 }
 
 static void release_all(Py_buffer *b, int count)
@@ -348,6 +528,140 @@ static PyObject *py_cov9_iso(PyObject *self, PyObject *args)
     Py_RETURN_NONE;
 }
 
+/* Four rows of py_bound_prep: b6 (4, 6), iso (4,) -> q, p, r (4,) each. */
+INLINE void prep_block(const double *b6, const double *off, const double *iso, double *q,
+                       double *p, double *r)
+{
+    v4 cv[6], isov, qv, pv, rv;
+    memcpy(&isov, iso, sizeof(isov));
+    for (int m = 0; m < 6; m++) {
+        v4 entry = {b6[m], b6[6 + m], b6[12 + m], b6[18 + m]};
+        cv[m] = (off[SIX_OF9[m]] + isov * EYE9[SIX_OF9[m]]) + entry;
+    }
+    prep4(cv, &qv, &pv, &rv);
+    memcpy(q, &qv, sizeof(qv));
+    memcpy(p, &pv, sizeof(pv));
+    memcpy(r, &rv, sizeof(rv));
+}
+
+/* py_bound_prep's rows: four at a time, the last (n mod 4) through a zero-padded block */
+INLINE void bound_prep_rows(const double *b6, const double *off, const double *iso, double *q,
+                            double *p, double *r, double *cov, Py_ssize_t n)
+{
+    Py_ssize_t k = 0;
+    for (; k + 4 <= n; k += 4)
+        prep_block(b6 + 6 * k, off, iso + k, q + k, p + k, r + k);
+    if (k < n) {
+        size_t rest = (size_t)(n - k);
+        double rows[24] = {0.0}, iso4[4] = {0.0}, q4[4], p4[4], r4[4];
+        memcpy(rows, b6 + 6 * k, rest * 6 * sizeof(double));
+        memcpy(iso4, iso + k, rest * sizeof(double));
+        prep_block(rows, off, iso4, q4, p4, r4);
+        memcpy(q + k, q4, rest * sizeof(double));
+        memcpy(p + k, p4, rest * sizeof(double));
+        memcpy(r + k, r4, rest * sizeof(double));
+    }
+    if (cov != NULL)
+        for (k = 0; k < n; k++)
+            cov9_row(off, iso[k], b6 + 6 * k, cov + 9 * k);
+}
+
+/* Four rows of py_bound_finish (at most pi when clip is set; NaN stays NaN). */
+INLINE void finish_block(const double *table, int points, const double *q, const double *p,
+                         const double *c, double *out, int clip)
+{
+    v4 qv, pv, cv, pi = {M_PI, M_PI, M_PI, M_PI};
+    memcpy(&qv, q, sizeof(qv));
+    memcpy(&pv, p, sizeof(pv));
+    memcpy(&cv, c, sizeof(cv));
+    v4 v = finish4(table, points, qv, pv, cv);
+    if (clip)
+        v = select4(v > pi, pi, v);
+    memcpy(out, &v, sizeof(v));
+}
+
+/* py_bound_finish's rows, likewise (the padding: q = c = 1, p = 0, a bound of 0) */
+INLINE void bound_finish_rows(const double *table, int points, const double *q, const double *p,
+                              const double *c, double *out, int clip, Py_ssize_t n)
+{
+    Py_ssize_t k = 0;
+    for (; k + 4 <= n; k += 4)
+        finish_block(table, points, q + k, p + k, c + k, out + k, clip);
+    if (k < n) {
+        size_t rest = (size_t)(n - k);
+        double q4[4] = {1.0, 1.0, 1.0, 1.0}, p4[4] = {0.0}, c4[4] = {1.0, 1.0, 1.0, 1.0}, o4[4];
+        memcpy(q4, q + k, rest * sizeof(double));
+        memcpy(p4, p + k, rest * sizeof(double));
+        memcpy(c4, c + k, rest * sizeof(double));
+        finish_block(table, points, q4, p4, c4, o4, clip);
+        memcpy(out + k, o4, rest * sizeof(double));
+    }
+}
+
+/* -- the loops for each instruction set, and the choice (use_avx2, above) */
+
+#define PREP_ARGS (const double *b6, const double *off, const double *iso, double *q,       \
+                   double *p, double *r, double *cov, Py_ssize_t n)
+#define FINISH_ARGS (const double *table, int points, const double *q, const double *p,     \
+                     const double *c, double *out, int clip, Py_ssize_t n)
+AVX2 static void prep_avx2 PREP_ARGS
+{
+    bound_prep_rows(b6, off, iso, q, p, r, cov, n);
+}
+static void prep_baseline PREP_ARGS
+{
+    bound_prep_rows(b6, off, iso, q, p, r, cov, n);
+}
+AVX2 static void finish_avx2 FINISH_ARGS
+{
+    bound_finish_rows(table, points, q, p, c, out, clip, n);
+}
+static void finish_baseline FINISH_ARGS
+{
+    bound_finish_rows(table, points, q, p, c, out, clip, n);
+}
+
+static void prep_dispatch PREP_ARGS
+{
+    (use_avx2 ? prep_avx2 : prep_baseline)(b6, off, iso, q, p, r, cov, n);
+}
+
+static void finish_dispatch FINISH_ARGS
+{
+    (use_avx2 ? finish_avx2 : finish_baseline)(table, points, q, p, c, out, clip, n);
+}
+
+static void run_batch RUN_BATCH_ARGS
+{
+    (use_avx2 ? run_batch_avx2 : run_batch_baseline)(s, st, before, q_first, att, w, prev,
+                                                     total, traces, n);
+}
+
+PyDoc_STRVAR(isa_doc,
+"set_isa(name) -> str\n\n"
+"Run the loops with 'avx2' (if the CPU has it) or 'baseline'; None keeps the current choice.\n"
+"Returns the choice before the call (for the tests, which run both).");
+
+static PyObject *py_set_isa(PyObject *self, PyObject *arg)
+{
+    (void)self;
+    PyObject *before = PyUnicode_FromString(use_avx2 ? "avx2" : "baseline");
+    if (before == NULL || arg == Py_None)
+        return before;
+    const char *name = PyUnicode_Check(arg) ? PyUnicode_AsUTF8(arg) : NULL;
+    if (name != NULL && strcmp(name, "baseline") == 0) {
+        use_avx2 = 0;
+    } else if (name != NULL && strcmp(name, "avx2") == 0 && HAS_AVX2()) {
+        use_avx2 = 1;
+    } else {
+        Py_DECREF(before);
+        PyErr_SetString(PyExc_ValueError,
+                        "budget kernel: set_isa takes 'baseline', or 'avx2' on a CPU with AVX2");
+        return NULL;
+    }
+    return before;
+}
+
 PyDoc_STRVAR(bound_prep_doc,
 "bound_prep(b6, offset, iso, q, p, r, cov9)\n\n"
 "The first half of the bound of each row's (offset + iso I) + b6: b6 float64 (n, 6), offset\n"
@@ -381,18 +695,9 @@ static PyObject *py_bound_prep(PyObject *self, PyObject *args)
         return NULL;
     }
     Py_BEGIN_ALLOW_THREADS
-    const double *b6 = (const double *)b[0].buf, *off = (const double *)b[1].buf;
-    const double *iso = (const double *)b[2].buf;
-    double *q = (double *)b[3].buf, *p = (double *)b[4].buf, *r = (double *)b[5].buf;
-    double *cov = nbuf == 7 ? (double *)b[6].buf : NULL;
-    for (Py_ssize_t k = 0; k < n; k++) {
-        double cv[6];
-        for (int m = 0; m < 6; m++)
-            cv[m] = (off[SIX_OF9[m]] + iso[k] * EYE9[SIX_OF9[m]]) + b6[6 * k + m];
-        prep_one(cv, q + k, p + k, r + k);
-        if (cov != NULL)
-            cov9_row(off, iso[k], b6 + 6 * k, cov + 9 * k);
-    }
+    prep_dispatch((const double *)b[0].buf, (const double *)b[1].buf,
+                    (const double *)b[2].buf, (double *)b[3].buf, (double *)b[4].buf,
+                    (double *)b[5].buf, nbuf == 7 ? (double *)b[6].buf : NULL, n);
     Py_END_ALLOW_THREADS
     release_all(b, nbuf);
     Py_RETURN_NONE;
@@ -421,13 +726,9 @@ static PyObject *py_bound_finish(PyObject *self, PyObject *args)
         return NULL;
     }
     Py_BEGIN_ALLOW_THREADS
-    const double *table = (const double *)b[0].buf, *q = (const double *)b[1].buf;
-    const double *p = (const double *)b[2].buf, *c = (const double *)b[3].buf;
-    double *out = (double *)b[4].buf;
-    for (Py_ssize_t k = 0; k < n; k++) {
-        double v = finish_one(table, points, q[k], p[k], c[k]);
-        out[k] = clip && v > M_PI ? M_PI : v;                /* NaN stays NaN */
-    }
+    finish_dispatch((const double *)b[0].buf, points, (const double *)b[1].buf,
+                    (const double *)b[2].buf, (const double *)b[3].buf, (double *)b[4].buf,
+                    clip, n);
     Py_END_ALLOW_THREADS
     release_all(b, 5);
     Py_RETURN_NONE;
@@ -587,31 +888,7 @@ static PyObject *py_batch(PyObject *self, PyObject *args)
     const double *prev = prev_at >= 0 ? (const double *)b[prev_at].buf : NULL;
     double *total = (double *)b[5].buf;
     double *traces = traces_at >= 0 ? (double *)b[traces_at].buf : NULL;
-    double local[STATE_SIZE];                /* a private copy: no aliasing with the outputs */
-    double c[2][9];                          /* C at the step's ends; the end is reused */
-    Weights wt = {NAN, 0.0, 0.0, 0.0};
-    long long before = last_ns;
-    memcpy(local, s, sizeof(local));
-    rotation((const double *)b[2].buf, c[0]);
-    for (Py_ssize_t k = 0; k < n; k++) {
-        double *c0 = c[k & 1], *c1 = c[(k + 1) & 1];
-        double h = (double)(st[k] - before) / 1e9;         /* np.diff(...) / NS_PER_S */
-        double mean[3];
-        const double *rate = w + 3 * k;
-        if (prev != NULL) {                                 /* estimator._mean_rates_of */
-            const double *p = k ? w + 3 * (k - 1) : prev;
-            for (int i = 0; i < 3; i++)
-                mean[i] = (p[i] + rate[i]) * 0.5;
-            rate = mean;
-        }
-        before = st[k];
-        rotation(att + 4 * k, c1);
-        step_c(local, h, c0, c1, rate, &wt);
-        memcpy(total + 6 * k, local + S_SIGMA, 6 * sizeof(double));
-        if (traces != NULL)
-            traces_now(local, traces + TERMS * k);
-    }
-    memcpy(s, local, sizeof(local));
+    run_batch(s, st, last_ns, (const double *)b[2].buf, att, w, prev, total, traces, n);
     Py_END_ALLOW_THREADS
     for (int i = 0; i < nbuf; i++)
         PyBuffer_Release(&b[i]);
@@ -625,6 +902,7 @@ static PyMethodDef methods[] = {
     {"bound_prep", py_bound_prep, METH_VARARGS, bound_prep_doc},
     {"bound_finish", py_bound_finish, METH_VARARGS, bound_finish_doc},
     {"cov9_iso", py_cov9_iso, METH_VARARGS, cov9_iso_doc},
+    {"set_isa", py_set_isa, METH_O, isa_doc},
     {NULL, NULL, 0, NULL},
 };
 
@@ -637,6 +915,7 @@ static struct PyModuleDef module = {
 PyMODINIT_FUNC PyInit__budget(void)
 {
     init_series();
+    use_avx2 = HAS_AVX2() != 0;
     PyObject *m = PyModule_Create(&module);
     if (m != NULL && PyModule_AddIntConstant(m, "STATE_SIZE", STATE_SIZE) < 0) {
         Py_DECREF(m);
