@@ -59,8 +59,20 @@ static double dot9(const double *a, const double *b)
 /* budget._SERIES: (-1)^m / m!, correctly rounded (as Python's int / int), set at import */
 static double SERIES[12];
 
+/* cos x = sum_k (-1)^k x^(2k) / (2k)!, k <= 9: within an ulp on [0, pi / 3] (the next term is
+ * below 1e-18); correctly rounded coefficients (18! < 2^53), set at import */
+#define COS_TERMS 10
+static double COS_SERIES[COS_TERMS];
+
 static void init_series(void)
 {
+    double even = 1.0;
+    for (int k = 0; k < COS_TERMS; k++) {
+        if (k > 0)
+            even *= (2.0 * k - 1.0) * (2.0 * k);                 /* (2k)!, exact */
+        COS_SERIES[k] = ((k % 2) ? -1.0 : 1.0) / even;
+    }
+
     double fact = 1.0;
     for (int m = 0; m < 12; m++) {
         if (m > 1)
@@ -415,7 +427,8 @@ INLINE v4 sqrt4(v4 x)
 
 /* gchi.eigvalsh3 up to the angle: q, p and the clipped r of four matrices (six entries each:
  * cv[m] holds entry m of the four); the eigenvalues are then q + 2 p c and q - p (c + sqrt(3)
- * sin) with c = cos(acos(r) / 3), which the caller takes from numpy's vectorised trigonometry. */
+ * sin) with c = cos(acos(r) / 3): the caller takes acos from numpy's vectorised trigonometry,
+ * finish4 the cosine from a series. */
 INLINE void prep4(const v4 *cv, v4 *q_out, v4 *p_out, v4 *r_out)
 {
     v4 xx = cv[0], xy = cv[1], xz = cv[2], yy = cv[3], yz = cv[4], zz = cv[5];
@@ -433,7 +446,17 @@ INLINE void prep4(const v4 *cv, v4 *q_out, v4 *p_out, v4 *r_out)
     *r_out = r;
 }
 
-/* The rest of gchi.eigvalsh3 from c, then QuantileTable.lookup (bilinear): four bounds. */
+/* c = cos(theta / 3) for theta = acos(r) in [0, pi] (the series above, Horner in x^2) */
+INLINE v4 cos_third4(v4 theta)
+{
+    v4 x = theta / 3.0, y = x * x, c = (v4){0.0} + COS_SERIES[COS_TERMS - 1];
+    for (int k = COS_TERMS - 2; k > 0; k--)
+        c = COS_SERIES[k] + y * c;
+    return 1.0 + y * c;
+}
+
+/* The rest of gchi.eigvalsh3 from c = cos(acos(r) / 3), then QuantileTable.lookup (bilinear):
+ * four bounds. */
 INLINE v4 finish4(const double *table, int points, v4 q, v4 p, v4 c)
 {
     static const double SQRT3 = 1.7320508075688772;          /* math.sqrt(3.0) */
@@ -580,21 +603,50 @@ INLINE void finish_block(const double *table, int points, const double *q, const
     memcpy(out, &v, sizeof(v));
 }
 
-/* py_bound_finish's rows, likewise (the padding: q = c = 1, p = 0, a bound of 0) */
-INLINE void bound_finish_rows(const double *table, int points, const double *q, const double *p,
-                              const double *c, double *out, int clip, Py_ssize_t n)
+/* c = cos(theta / 3) of m <= FINISH_TILE rows (a separate loop: in finish4's chain the series'
+ * latency would add to the division's, the table's and the root's) */
+#define FINISH_TILE 256
+INLINE void cos_third_rows(const double *theta, double *c, Py_ssize_t m)
 {
-    Py_ssize_t k = 0;
-    for (; k + 4 <= n; k += 4)
-        finish_block(table, points, q + k, p + k, c + k, out + k, clip);
-    if (k < n) {
-        size_t rest = (size_t)(n - k);
-        double q4[4] = {1.0, 1.0, 1.0, 1.0}, p4[4] = {0.0}, c4[4] = {1.0, 1.0, 1.0, 1.0}, o4[4];
-        memcpy(q4, q + k, rest * sizeof(double));
-        memcpy(p4, p + k, rest * sizeof(double));
-        memcpy(c4, c + k, rest * sizeof(double));
-        finish_block(table, points, q4, p4, c4, o4, clip);
-        memcpy(out + k, o4, rest * sizeof(double));
+    Py_ssize_t j = 0;
+    for (; j + 4 <= m; j += 4) {
+        v4 t;
+        memcpy(&t, theta + j, sizeof(t));
+        t = cos_third4(t);
+        memcpy(c + j, &t, sizeof(t));
+    }
+    if (j < m) {
+        double t4[4] = {0.0}, c4[4];
+        memcpy(t4, theta + j, (size_t)(m - j) * sizeof(double));
+        v4 t;
+        memcpy(&t, t4, sizeof(t));
+        t = cos_third4(t);
+        memcpy(c4, &t, sizeof(t));
+        memcpy(c + j, c4, (size_t)(m - j) * sizeof(double));
+    }
+}
+
+/* py_bound_finish's rows, tile by tile: the cosines, then four rows at a time, the last
+ * (n mod 4) through a padded block (q = c = 1, p = 0: a bound of 0) */
+INLINE void bound_finish_rows(const double *table, int points, const double *q, const double *p,
+                              const double *theta, double *out, int clip, Py_ssize_t n)
+{
+    for (Py_ssize_t a = 0; a < n; a += FINISH_TILE) {
+        Py_ssize_t m = n - a < FINISH_TILE ? n - a : FINISH_TILE, k = 0;
+        double c[FINISH_TILE];
+        cos_third_rows(theta + a, c, m);
+        for (; k + 4 <= m; k += 4)
+            finish_block(table, points, q + a + k, p + a + k, c + k, out + a + k, clip);
+        if (k < m) {
+            size_t rest = (size_t)(m - k);
+            double q4[4] = {1.0, 1.0, 1.0, 1.0}, p4[4] = {0.0}, c4[4] = {1.0, 1.0, 1.0, 1.0};
+            double o4[4];
+            memcpy(q4, q + a + k, rest * sizeof(double));
+            memcpy(p4, p + a + k, rest * sizeof(double));
+            memcpy(c4, c + k, rest * sizeof(double));
+            finish_block(table, points, q4, p4, c4, o4, clip);
+            memcpy(out + a + k, o4, rest * sizeof(double));
+        }
     }
 }
 
@@ -603,7 +655,7 @@ INLINE void bound_finish_rows(const double *table, int points, const double *q, 
 #define PREP_ARGS (const double *b6, const double *off, const double *iso, double *q,       \
                    double *p, double *r, double *cov, Py_ssize_t n)
 #define FINISH_ARGS (const double *table, int points, const double *q, const double *p,     \
-                     const double *c, double *out, int clip, Py_ssize_t n)
+                     const double *theta, double *out, int clip, Py_ssize_t n)
 AVX2 static void prep_avx2 PREP_ARGS
 {
     bound_prep_rows(b6, off, iso, q, p, r, cov, n);
@@ -614,11 +666,11 @@ static void prep_baseline PREP_ARGS
 }
 AVX2 static void finish_avx2 FINISH_ARGS
 {
-    bound_finish_rows(table, points, q, p, c, out, clip, n);
+    bound_finish_rows(table, points, q, p, theta, out, clip, n);
 }
 static void finish_baseline FINISH_ARGS
 {
-    bound_finish_rows(table, points, q, p, c, out, clip, n);
+    bound_finish_rows(table, points, q, p, theta, out, clip, n);
 }
 
 static void prep_dispatch PREP_ARGS
@@ -628,7 +680,7 @@ static void prep_dispatch PREP_ARGS
 
 static void finish_dispatch FINISH_ARGS
 {
-    (use_avx2 ? finish_avx2 : finish_baseline)(table, points, q, p, c, out, clip, n);
+    (use_avx2 ? finish_avx2 : finish_baseline)(table, points, q, p, theta, out, clip, n);
 }
 
 static void run_batch RUN_BATCH_ARGS
@@ -704,8 +756,8 @@ static PyObject *py_bound_prep(PyObject *self, PyObject *args)
 }
 
 PyDoc_STRVAR(bound_finish_doc,
-"bound_finish(table, q, p, c, out, clip)\n\n"
-"The second half: from bound_prep's q, p and c = cos(acos(r) / 3) (each (n,)) the bounds\n"
+"bound_finish(table, q, p, theta, out, clip)\n\n"
+"The second half: from bound_prep's q, p and theta = acos(r) (each (n,)) the bounds\n"
 "into out (n,), with the table float64 (m, m) of r_p / sqrt(l1) (QuantileTable.table); at\n"
 "most pi when clip is true (NaN stays NaN).");
 

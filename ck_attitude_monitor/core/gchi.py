@@ -261,19 +261,18 @@ def bound_iso_rows(p: float, b6: np.ndarray, offset: np.ndarray, iso: np.ndarray
 
 def _compiled_bound(p: float, b6, offset, iso, clip: bool, cov9) -> np.ndarray:
     """
-    Run the compiled bound: two loops around numpy's vectorised ``cos(acos(r) / 3)``.
+    Run the compiled bound: two loops around numpy's vectorised ``acos(r)``.
 
-    (numpy's SIMD trigonometry is several times faster than libm's per element; the arithmetic
-    is :func:`eigvalsh3`'s, so the two paths agree to rounding.)
+    (numpy's SIMD ``acos`` is several times faster than libm's per element; the second loop
+    takes ``cos(acos(r) / 3)`` from a series within an ulp; the arithmetic is otherwise
+    :func:`eigvalsh3`'s, so the two paths agree to rounding.)
     """
     n = len(b6)
     q, half, r, out = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
     _ckernel.bound_prep(np.ascontiguousarray(b6, dtype=float), offset,
                         np.ascontiguousarray(iso, dtype=float), q, half, r, cov9)
-    c = np.arccos(r, out=r)                       # cos(acos(r) / 3) in place
-    c /= 3.0
-    np.cos(c, out=c)
-    _ckernel.bound_finish(table_for(p).table, q, half, c, out, clip)
+    theta = np.arccos(r, out=r)
+    _ckernel.bound_finish(table_for(p).table, q, half, theta, out, clip)
     return out
 
 
