@@ -195,6 +195,21 @@ def test_the_budget_kernel_is_built():
     assert budget_module._ckernel.STATE_SIZE == budget_module._STATE_SIZE
 
 
+@pytest.mark.skipif(budget_module._ckernel is None, reason='the budget kernel is not built')
+def test_compiled_cosine_of_a_third_is_within_ulps_of_libm():
+    """
+    bound_finish takes cos(theta / 3) from its own series: with q = 0, p = 1/2 and a table of
+    ones the bound is sqrt(e1) = sqrt(cos(theta / 3)), compared with math.cos to 4 ulps.
+    """
+    n = 10007                               # not a multiple of the kernel's four-row blocks
+    theta = np.linspace(0.0, math.pi, n)
+    out = np.empty(n)
+    budget_module._ckernel.bound_finish(np.ones(33 * 33), np.zeros(n), np.full(n, 0.5), theta,
+                                        out, False)
+    expect = np.array([math.cos(t / 3.0) for t in theta])
+    assert np.all(np.abs(out * out - expect) <= 4 * np.spacing(expect))
+
+
 def test_budget_kernel_rejects_bad_arguments():
     k = budget_module._ckernel
     q = (1.0, 0.0, 0.0, 0.0)
