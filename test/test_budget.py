@@ -198,8 +198,10 @@ def test_the_budget_kernel_is_built():
 @pytest.mark.skipif(budget_module._ckernel is None, reason='the budget kernel is not built')
 def test_compiled_cosine_of_a_third_is_within_ulps_of_libm():
     """
-    bound_finish takes cos(theta / 3) from its own series: with q = 0, p = 1/2 and a table of
-    ones the bound is sqrt(e1) = sqrt(cos(theta / 3)), compared with math.cos to 4 ulps.
+    The kernel's cos(theta / 3) (its own series) is within 4 ulps of math.cos.
+
+    With q = 0, p = 1/2 and a table of ones, bound_finish's bound is sqrt(e1) =
+    sqrt(cos(theta / 3)).
     """
     n = 10007                               # not a multiple of the kernel's four-row blocks
     theta = np.linspace(0.0, math.pi, n)

@@ -2,6 +2,7 @@
 
 import math
 
+from ck_attitude_monitor.core import estimator as estimator_module
 from ck_attitude_monitor.core.errors import ParameterError
 from ck_attitude_monitor.core.estimator import AttitudeEstimator, EstimatorConfig, Reject
 from ck_attitude_monitor.core.noise_models import (AngleReadoutNoise, psi_quantile,
@@ -29,6 +30,17 @@ def dirty_stream(rng, n=3000):
     return stamps, rates
 
 
+@pytest.fixture(params=['compiled', 'numpy'])
+def screening(request, monkeypatch):
+    """Run the batch path's screening compiled (if built) and through numpy."""
+    if request.param == 'numpy':
+        monkeypatch.setattr(estimator_module, '_rates_within', None)
+        monkeypatch.setattr(estimator_module, '_c_span_end', None)
+    elif estimator_module._c_span_end is None:
+        pytest.skip('the kernel is not built')
+    return request.param
+
+
 CONFIGS = [EstimatorConfig(),
            EstimatorConfig(noise_model='angle_white', angle_noise_stddev=1e-3),
            EstimatorConfig(noise_model='angle_white', differentiation_time=0.005,
@@ -36,7 +48,7 @@ CONFIGS = [EstimatorConfig(),
 
 
 @pytest.mark.parametrize('config', CONFIGS)
-def test_batch_equals_streaming_on_a_dirty_stream(rng, config):
+def test_batch_equals_streaming_on_a_dirty_stream(rng, config, screening):
     stamps, rates = dirty_stream(rng)
     stream_est = AttitudeEstimator(config)
     stream = feed(stream_est, stamps, rates)
@@ -54,7 +66,7 @@ def test_batch_equals_streaming_on_a_dirty_stream(rng, config):
     assert h.resets == (2 if config.gap_policy == 'reset' else 1)
 
 
-def test_batch_equals_streaming_with_dense_events(rng):
+def test_batch_equals_streaming_with_dense_events(rng, screening):
     """Gaps and time jumps every few samples across the search windows of the batch path."""
     n = 6000
     steps = rng.integers(4 * MS, 6 * MS, n)

@@ -10,6 +10,9 @@
  * streaming path and the numpy batch path. On x86-64 the POINT loop runs in two-lane SSE2
  * form (below), bit for bit the scalar one (CK_KERNEL_SCALAR selects the scalar form there).
  *
+ * Also the estimator's batch screening (AttitudeEstimator._static_rejects and _span_end): the
+ * rate limit over a batch, and the first time jump or gap of a span, in one pass each.
+ *
  * Arrays come through the buffer protocol (C-contiguous float64 / int64), no numpy headers.
  */
 #define PY_SSIZE_T_CLEAN
@@ -497,15 +500,95 @@ static PyObject *interval_batch(PyObject *self, PyObject *args)
     return PyBool_FromLong(rising);
 }
 
+/* -- the estimator's batch screening ----------------------------------------------------- */
+PyDoc_STRVAR(rates_within_doc,
+"rates_within(rates, limit2) -> bool\n\n"
+"Whether every row of rates float64 (n, 3) has wx*wx + wy*wy + wz*wz <= limit2 (as\n"
+"AttitudeEstimator.classify computes it; a NaN or infinite rate fails).");
+
+static PyObject *rates_within(PyObject *self, PyObject *args)
+{
+    Py_buffer view;
+    double limit2;
+    int ok = 1;
+    (void)self;
+    if (!PyArg_ParseTuple(args, "y*d", &view, &limit2))
+        return NULL;
+    if (view.len % (Py_ssize_t)(3 * sizeof(double)) != 0) {
+        PyBuffer_Release(&view);
+        PyErr_SetString(PyExc_ValueError, "kernel: rates must be float64 (n, 3)");
+        return NULL;
+    }
+    Py_ssize_t n = view.len / (Py_ssize_t)(3 * sizeof(double));
+    const double *w = (const double *)view.buf;
+    Py_BEGIN_ALLOW_THREADS
+    for (Py_ssize_t k = 0; k < n; k++) {
+        const double *r = w + 3 * k;
+        ok &= r[0] * r[0] + r[1] * r[1] + r[2] * r[2] <= limit2;      /* NaN: false */
+    }
+    Py_END_ALLOW_THREADS
+    PyBuffer_Release(&view);
+    return PyBool_FromLong(ok);
+}
+
+PyDoc_STRVAR(span_end_doc,
+"span_end(stamps, codes, last_ns, jump, gap, prev) -> (stop, event)\n\n"
+"AttitudeEstimator._span_end in one pass: stamps int64 (n,), codes int8 (n,) (< 0: passes the\n"
+"static checks), last_ns the last accepted stamp; prev int64 (n,) receives the last accepted\n"
+"stamp before each sample (the running maximum of the candidates' stamps), up to the first\n"
+"event: a candidate more than jump ns before it (a time jump) or more than gap ns after it\n"
+"(a gap), each difference compared as a float64. Returns its index and True, or (n, False).");
+
+static PyObject *span_end(PyObject *self, PyObject *args)
+{
+    Py_buffer b[3];
+    long long last;
+    double jump, gap;
+    (void)self;
+    if (!PyArg_ParseTuple(args, "y*y*Lddw*", &b[0], &b[1], &last, &jump, &gap, &b[2]))
+        return NULL;
+    Py_ssize_t n = b[0].len / (Py_ssize_t)sizeof(int64_t);
+    if (b[0].len != n * (Py_ssize_t)sizeof(int64_t) || b[1].len != n
+            || b[2].len != n * (Py_ssize_t)sizeof(int64_t)) {
+        for (int i = 0; i < 3; i++)
+            PyBuffer_Release(&b[i]);
+        PyErr_SetString(PyExc_ValueError, "kernel: span_end array sizes do not match");
+        return NULL;
+    }
+    const int64_t *st = (const int64_t *)b[0].buf;
+    const signed char *codes = (const signed char *)b[1].buf;
+    int64_t *prev = (int64_t *)b[2].buf, p = (int64_t)last;
+    Py_ssize_t k = 0;
+    int event = 0;
+    Py_BEGIN_ALLOW_THREADS
+    for (; k < n; k++) {
+        prev[k] = p;
+        if (codes[k] >= 0)
+            continue;
+        if ((double)(p - st[k]) > jump || (double)(st[k] - p) > gap) {
+            event = 1;
+            break;
+        }
+        p = st[k] > p ? st[k] : p;
+    }
+    Py_END_ALLOW_THREADS
+    for (int i = 0; i < 3; i++)
+        PyBuffer_Release(&b[i]);
+    return Py_BuildValue("(nO)", k, event ? Py_True : Py_False);
+}
+
 static PyMethodDef methods[] = {
     {"point_batch", point_batch, METH_VARARGS, point_batch_doc},
     {"interval_batch", interval_batch, METH_VARARGS, interval_batch_doc},
+    {"rates_within", rates_within, METH_VARARGS, rates_within_doc},
+    {"span_end", span_end, METH_VARARGS, span_end_doc},
     {NULL, NULL, 0, NULL},
 };
 
 static struct PyModuleDef module = {
     PyModuleDef_HEAD_INIT, "_kernel",
-    "Compiled batch steps of ck_attitude_monitor.core.integrator (see _kernel.c).", -1, methods,
+    "Compiled batch steps of ck_attitude_monitor.core.integrator and the estimator's batch "
+    "screening (see _kernel.c).", -1, methods,
     NULL, NULL, NULL, NULL,
 };
 

@@ -56,6 +56,10 @@ from .budget import (Budget, BudgetConfig, covariance_rows, full_from6, TERMS,
 from .conventions import EYE9, FULL_FROM6, NS_PER_S, RAD_TO_DEG, SIX_OF9
 from .errors import ParameterError
 from .integrator import AttitudeIntegrator, RateSemantics
+try:       # the compiled screening of the batch path (_kernel.c); else numpy below
+    from ._kernel import rates_within as _rates_within, span_end as _c_span_end
+except ImportError:
+    _rates_within = _c_span_end = None
 from .noise_models import (AngleReadoutNoise, check_order, check_value, Formula, Moments,
                            MotionSummary, NoiseModel, psi_quantile, psi_quantile_array,
                            WhiteRateNoise)
@@ -611,11 +615,16 @@ class AttitudeEstimator:
                         gyro: np.ndarray) -> np.ndarray:
         """Per sample: -1 if it passes the order-independent checks, else a Reject index."""
         codes = np.full(len(stamps), -1, dtype=np.int8)
+        limit2 = self.config.max_rate ** 2
+        if _rates_within is not None and rates.flags.c_contiguous:
+            fast = _rates_within(rates, limit2)
+        else:
+            with np.errstate(invalid='ignore', over='ignore'):
+                fast = np.einsum('ij,ij->i', rates, rates).max(initial=0.0) <= limit2
+        if fast and gyro.all() and stamps.all():
+            return codes                  # the common case: all pass (NaN fails the <=)
         with np.errstate(invalid='ignore', over='ignore'):
             speed2 = np.einsum('ij,ij->i', rates, rates)
-        limit2 = self.config.max_rate ** 2
-        if speed2.max(initial=0.0) <= limit2 and gyro.all() and stamps.all():
-            return codes                  # the common case: all pass (NaN fails the <=)
         order = list(Reject)
         # a finite rate so large that its square overflows is too fast, not non-finite
         finite = np.isfinite(speed2)
@@ -649,18 +658,26 @@ class AttitudeEstimator:
         Length of the leading span free of events, whether an event ends it, and ``prev``.
 
         ``prev[i]`` is the last accepted stamp before sample i (the running maximum of the
-        order-valid stamps), valid up to the first event. Searched in windows growing 8-fold
-        from 1024 samples, so that a batch with many events costs O(N), not O(N x events).
+        order-valid stamps), valid up to the first event. One compiled pass to the event, or
+        (numpy) windows growing 8-fold from 1024 samples: either way a batch with many events
+        costs O(N), not O(N x events).
         """
         n = len(stamps)
+        jump_ns = self.config.backward_jump_reset * NS_PER_S
+        gap_ns = self.config.max_gap * NS_PER_S
+        if _c_span_end is not None and stamps.flags.c_contiguous:
+            prev = np.empty(n, dtype=np.int64)
+            stop, event = _c_span_end(stamps, np.ascontiguousarray(static), self._last_ns,
+                                      float(jump_ns), float(gap_ns), prev)
+            return stop, event, prev
         window = 1024
         while True:
             w = min(n, window)
             cand = static[:w] < 0
             masked = np.where(cand, stamps[:w], np.iinfo(np.int64).min)
             prev = np.maximum.accumulate(np.concatenate([[self._last_ns], masked]))[:-1]
-            jump = cand & ((prev - stamps[:w]) > self.config.backward_jump_reset * NS_PER_S)
-            gap = cand & ((stamps[:w] - prev) > self.config.max_gap * NS_PER_S)
+            jump = cand & ((prev - stamps[:w]) > jump_ns)
+            gap = cand & ((stamps[:w] - prev) > gap_ns)
             events = np.flatnonzero(jump | gap)
             if events.size:
                 return int(events[0]), True, prev
