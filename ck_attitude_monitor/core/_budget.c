@@ -49,13 +49,6 @@
 
 #define SERIES_BETA 0.1
 
-/* budget._dot9: Frobenius product */
-static double dot9(const double *a, const double *b)
-{
-    return (a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3] + a[4] * b[4]
-            + a[5] * b[5] + a[6] * b[6] + a[7] * b[7] + a[8] * b[8]);
-}
-
 /* budget._SERIES: (-1)^m / m!, correctly rounded (as Python's int / int), set at import */
 static double SERIES[12];
 
@@ -134,6 +127,7 @@ static int use_avx2 = 0;
 
 typedef struct {
     v4 a[3], k[3], hm[3], gsf[3], gmis[6], sig[3];
+    v4 vb;                                   /* the bias variances per axis */
     double rw_t, rw_tr, gm_tr;
     int on[TERMS];
 } VState;
@@ -172,6 +166,7 @@ static void vstate_load(const double *s, VState *v)
     v->sig[0] = (v4){sg[0], sg[1], sg[2], 0.0};
     v->sig[1] = (v4){sg[1], sg[3], sg[4], 0.0};
     v->sig[2] = (v4){sg[2], sg[4], sg[5], 0.0};
+    v->vb = (v4){s[P_VB], s[P_VB + 1], s[P_VB + 2], 0.0};
     v->rw_t = s[S_RW_T];
     v->rw_tr = s[S_RW_TR];
     v->gm_tr = s[S_GM_TR];
@@ -233,35 +228,34 @@ INLINE double vdot9(const v4 *a, const v4 *b)
     return hsum3(a[0] * b[0] + a[1] * b[1] + a[2] * b[2]);
 }
 
-/* One step (Budget.step): C at the step's ends c0, c1, mean rate w; the terms that are on, in
- * their order, add to X and W from their sums before the step, then the total takes
- * dSigma = C Y^T + Y C^T, Y = X + C diag(W) / 2. ``wt`` caches the Gauss-Markov weights. */
-INLINE void vstep(VState *v, const double *s, double h,
-                                                        const v4 *c0, const v4 *c1,
-                                                        const double *w, Weights *wt)
+/* One step (Budget.step): C at the step's ends c0, c1, mean rate w (lane 3 zero); the terms
+ * that are on, in their order, add to X and W from their sums before the step, then the total
+ * takes dSigma = C Y^T + Y C^T, Y = X + C diag(W) / 2 (W and the per-axis factors as vectors,
+ * each lane the scalar formula). ``wt`` caches the Gauss-Markov weights. */
+INLINE void vstep(VState *v, const double *s, double h, const v4 *c0, const v4 *c1, v4 w,
+                  Weights *wt)
 {
-    v4 c[3], x[3] = {{0.0}}, zero = {0.0};
-    double wd[3] = {0.0, 0.0, 0.0}, cc = 0.0;
+    v4 c[3], x[3] = {{0.0}}, zero = {0.0}, wd = zero, hw = h * w;
+    double cc = 0.0;
     for (int j = 0; j < 3; j++)
         c[j] = 0.5 * (c0[j] + c1[j]);
     if (v->on[1] || v->on[2])
         cc = vdot9(c, c);                          /* shared by the two traces below */
     if (v->on[0]) {                                          /* BiasTerm */
+        v4 hv = h * v->vb;
         for (int j = 0; j < 3; j++) {
-            double hv = h * s[P_VB + j];
-            x[j] = zero + hv * v->a[j];
-            wd[j] = wd[j] + h * hv;
+            x[j] = zero + hv[j] * v->a[j];
             v->a[j] = v->a[j] + h * c[j];
         }
+        wd = wd + h * hv;
     }
     if (v->on[1]) {                                          /* RandomWalkTerm */
         double q = s[P_Q], t0 = v->rw_t;
         double g = h * h * (3.0 * t0 + h) / 6.0;
         double qh = q * h, wq = 2.0 * q * g, kk = h * (t0 + 0.5 * h);
-        for (int j = 0; j < 3; j++) {
+        for (int j = 0; j < 3; j++)
             x[j] = x[j] + qh * v->k[j];
-            wd[j] = wd[j] + wq;
-        }
+        wd = wd + wq;
         v->rw_tr += q * (h * (2.0 * vdot9(c, v->k)) + 2.0 * g * cc);
         for (int j = 0; j < 3; j++)
             v->k[j] = v->k[j] + kk * c[j];
@@ -271,27 +265,24 @@ INLINE void vstep(VState *v, const double *s, double h,
         if (wt->h != h)
             gm_weights(s[P_TAU], h, wt);
         double gv = s[P_VGM], vg = gv * wt->grow, vq = gv * wt->quad;
-        for (int j = 0; j < 3; j++) {
+        for (int j = 0; j < 3; j++)
             x[j] = x[j] + vg * v->hm[j];
-            wd[j] = wd[j] + vq;
-        }
+        wd = wd + vq;
         v->gm_tr += gv * (wt->grow * (2.0 * vdot9(c, v->hm)) + wt->quad * cc);
         for (int j = 0; j < 3; j++)
             v->hm[j] = wt->decay * v->hm[j] + wt->grow * c[j];
     }
     if (v->on[3]) {                                          /* ScaleFactorTerm */
-        double vh = s[P_VSF] * h;
+        v4 vw = (s[P_VSF] * h) * w;
         for (int j = 0; j < 3; j++) {
-            double vw = vh * w[j];
-            x[j] = x[j] + vw * v->gsf[j];
-            wd[j] = wd[j] + vw * (h * w[j]);
-            v->gsf[j] = v->gsf[j] + c[j] * (h * w[j]);
+            x[j] = x[j] + vw[j] * v->gsf[j];
+            v->gsf[j] = v->gsf[j] + c[j] * hw[j];
         }
+        wd = wd + vw * hw;
     }
     if (v->on[4]) {                                          /* MisalignmentTerm */
         double vh = s[P_VMIS] * h;
-        double vw[3] = {vh * w[0], vh * w[1], vh * w[2]};
-        double hw[3] = {h * w[0], h * w[1], h * w[2]};
+        v4 vw = vh * w, w2 = w * w;
         for (int i = 0; i < 3; i++) {                /* pairs 2 i, 2 i + 1: columns i */
             int m0 = 2 * i, m1 = 2 * i + 1;
             v4 xm = zero + vw[OFF_J[m0]] * v->gmis[m0];
@@ -300,13 +291,12 @@ INLINE void vstep(VState *v, const double *s, double h,
             v->gmis[m0] = v->gmis[m0] + c[i] * hw[OFF_J[m0]];
             v->gmis[m1] = v->gmis[m1] + c[i] * hw[OFF_J[m1]];
         }
-        double w0 = w[0] * w[0], w1 = w[1] * w[1], w2 = w[2] * w[2];
-        wd[0] = wd[0] + vh * (h * (w1 + w2));
-        wd[1] = wd[1] + vh * (h * (w0 + w2));
-        wd[2] = wd[2] + vh * (h * (w0 + w1));
+        v4 others = PICK(w2, 1, 0, 0, 3) + PICK(w2, 2, 2, 1, 3);   /* sum over j != i */
+        wd = wd + vh * (h * others);
     }
+    v4 half = 0.5 * wd;
     for (int j = 0; j < 3; j++)
-        x[j] = x[j] + (0.5 * wd[j]) * c[j];
+        x[j] = x[j] + half[j] * c[j];
     for (int b = 0; b < 3; b++) {                     /* column b of C Y^T + Y C^T */
         v4 d = c[0] * x[0][b];
         d = d + c[1] * x[1][b];
@@ -318,7 +308,24 @@ INLINE void vstep(VState *v, const double *s, double h,
     }
 }
 
-static void traces_now(const double *s, double *tr);
+/* Each term's trace now (frozen traces included; the sums' part only for a term that is on);
+ * s holds the parameters and the frozen traces. */
+INLINE void vtraces(const VState *v, const double *s, double *tr)
+{
+    for (int t = 0; t < TERMS; t++)
+        tr[t] = s[S_FROZEN + t];
+    if (v->on[0])
+        tr[0] += (s[P_VB] * hsum3(v->a[0] * v->a[0]) + s[P_VB + 1] * hsum3(v->a[1] * v->a[1])
+                  + s[P_VB + 2] * hsum3(v->a[2] * v->a[2]));
+    if (v->on[1])
+        tr[1] += v->rw_tr;
+    if (v->on[2])
+        tr[2] += v->gm_tr;
+    if (v->on[3])
+        tr[3] += s[P_VSF] * vdot9(v->gsf, v->gsf);
+    if (v->on[4])
+        tr[4] += s[P_VMIS] * (vdot9(v->gmis, v->gmis) + vdot9(v->gmis + 3, v->gmis + 3));
+}
 
 /* n steps (py_batch): load the sums, run, store them; the total after each step into total,
  * and each term's trace into traces unless it is NULL. Compiled for AVX2 and for the baseline
@@ -336,13 +343,11 @@ INLINE void run_steps(
     rotation_columns(q_first, c0);
     for (Py_ssize_t k = 0; k < n; k++) {
         double h = (double)(st[k] - before) / 1e9;         /* np.diff(...) / NS_PER_S */
-        double mean[3];
-        const double *rate = w + 3 * k;
+        const double *r = w + 3 * k;
+        v4 rate = {r[0], r[1], r[2], 0.0};
         if (prev != NULL) {                                 /* budget.mean_rates */
             const double *p = k ? w + 3 * (k - 1) : prev;
-            for (int i = 0; i < 3; i++)
-                mean[i] = (p[i] + rate[i]) * 0.5;
-            rate = mean;
+            rate = ((v4){p[0], p[1], p[2], 0.0} + rate) * 0.5;
         }
         before = st[k];
         rotation_columns(att + 4 * k, c1);
@@ -350,10 +355,8 @@ INLINE void run_steps(
         for (int j = 0; j < 3; j++)
             c0[j] = c1[j];
         sigma_six(&v, total + 6 * k);
-        if (traces != NULL) {
-            vstate_store(&v, local);
-            traces_now(local, traces + TERMS * k);
-        }
+        if (traces != NULL)
+            vtraces(&v, local, traces + TERMS * k);
     }
     vstate_store(&v, local);
     memcpy(s, local, sizeof(local));
@@ -384,30 +387,8 @@ static void step(double *s, double h, const double *qb, const double *qa, const 
     vstate_load(s, &v);
     rotation_columns(qb, c0);
     rotation_columns(qa, c1);
-    vstep(&v, s, h, c0, c1, w, &wt);
+    vstep(&v, s, h, c0, c1, (v4){w[0], w[1], w[2], 0.0}, &wt);
     vstate_store(&v, s);
-}
-
-/* Each term's trace now (frozen traces included; the sums' part only for a term that is on). */
-static void traces_now(const double *s, double *tr)
-{
-    for (int t = 0; t < TERMS; t++)
-        tr[t] = s[S_FROZEN + t];
-    if (s[P_ON]) {
-        const double *a = s + S_BIAS_A;
-        tr[0] += (s[P_VB] * (a[0] * a[0] + a[3] * a[3] + a[6] * a[6])
-                  + s[P_VB + 1] * (a[1] * a[1] + a[4] * a[4] + a[7] * a[7])
-                  + s[P_VB + 2] * (a[2] * a[2] + a[5] * a[5] + a[8] * a[8]));
-    }
-    if (s[P_ON + 1])
-        tr[1] += s[S_RW_TR];
-    if (s[P_ON + 2])
-        tr[2] += s[S_GM_TR];
-    if (s[P_ON + 3])
-        tr[3] += s[P_VSF] * dot9(s + S_SF_G, s + S_SF_G);
-    if (s[P_ON + 4])
-        tr[4] += s[P_VMIS] * (dot9(s + S_MIS_G, s + S_MIS_G)
-                              + dot9(s + S_MIS_G + 9, s + S_MIS_G + 9));
 }
 
 /* -- the bound, four rows at a time (the element-wise operations of gchi.eigvalsh3 and
@@ -861,7 +842,9 @@ static PyObject *py_summary(PyObject *self, PyObject *arg)
     (void)self;
     if (!get_state(arg, &view))
         return NULL;
-    traces_now((const double *)view.buf, out);
+    VState v;
+    vstate_load((const double *)view.buf, &v);
+    vtraces(&v, (const double *)view.buf, out);
     memcpy(out + TERMS, (const double *)view.buf + S_SIGMA, 6 * sizeof(double));
     PyBuffer_Release(&view);
     PyObject *t = PyTuple_New(TERMS + 6);
