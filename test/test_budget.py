@@ -235,13 +235,16 @@ def test_budget_kernel_rejects_bad_arguments():
     st, q4 = np.arange(3, dtype=np.int64), np.zeros(4)
     with pytest.raises(ValueError, match='sizes do not match'):       # rates: 2 rows, not 3
         k.batch(np.zeros(size), st, -1, q4, np.zeros((3, 4)), np.zeros((2, 3)), None,
-                np.zeros((3, 6)), np.zeros((3, 5)))
+                np.zeros((3, 6)), np.zeros(3), np.zeros((3, 5)))
     with pytest.raises(ValueError, match='sizes do not match'):       # traces of the wrong size
         k.batch(np.zeros(size), st, -1, q4, np.zeros((3, 4)), np.zeros((3, 3)), None,
-                np.zeros((3, 6)), np.zeros((3, 4)))
+                np.zeros((3, 6)), np.zeros(3), np.zeros((3, 4)))
     with pytest.raises(ValueError, match='sizes do not match'):       # the rate before: 2
         k.batch(np.zeros(size), st, -1, q4, np.zeros((3, 4)), np.zeros((3, 3)), np.zeros(2),
-                np.zeros((3, 6)), None)
+                np.zeros((3, 6)), np.zeros(3), None)
+    with pytest.raises(ValueError, match='sizes do not match'):       # the trace: 2, not 3
+        k.batch(np.zeros(size), st, -1, q4, np.zeros((3, 4)), np.zeros((3, 3)), None,
+                np.zeros((3, 6)), np.zeros(2), None)
 
 
 @pytest.mark.parametrize('kernel', [True, False])

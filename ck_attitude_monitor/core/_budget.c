@@ -327,12 +327,13 @@ INLINE void vtraces(const VState *v, const double *s, double *tr)
         tr[4] += s[P_VMIS] * (vdot9(v->gmis, v->gmis) + vdot9(v->gmis + 3, v->gmis + 3));
 }
 
-/* n steps (py_batch): load the sums, run, store them; the total after each step into total,
- * and each term's trace into traces unless it is NULL. Compiled for AVX2 and for the baseline
+/* n steps (py_batch): load the sums, run, store them; the total after each step into total
+ * and its trace into trace, each term's trace into traces unless it is NULL. Compiled for AVX2 and for the baseline
  * (the same element-wise operations, no FMA: the same numbers). */
 INLINE void run_steps(
     double *s, const long long *st, long long before, const double *q_first, const double *att,
-    const double *w, const double *prev, double *total, double *traces, Py_ssize_t n)
+    const double *w, const double *prev, double *total, double *trace, double *traces,
+    Py_ssize_t n)
 {
     double local[STATE_SIZE];                /* a private copy: no aliasing with the outputs */
     VState v;
@@ -355,6 +356,7 @@ INLINE void run_steps(
         for (int j = 0; j < 3; j++)
             c0[j] = c1[j];
         sigma_six(&v, total + 6 * k);
+        trace[k] = (v.sig[0][0] + v.sig[1][1]) + v.sig[2][2];
         if (traces != NULL)
             vtraces(&v, local, traces + TERMS * k);
     }
@@ -366,14 +368,14 @@ INLINE void run_steps(
 #define RUN_BATCH_BODY                                                                      \
     {                                                                                       \
         if (traces == NULL)                                                                 \
-            run_steps(s, st, before, q_first, att, w, prev, total, NULL, n);                \
+            run_steps(s, st, before, q_first, att, w, prev, total, trace, NULL, n);         \
         else                                                                                \
-            run_steps(s, st, before, q_first, att, w, prev, total, traces, n);              \
+            run_steps(s, st, before, q_first, att, w, prev, total, trace, traces, n);       \
     }
 #define RUN_BATCH_ARGS                                                                      \
     (double *s, const long long *st, long long before, const double *q_first,              \
-     const double *att, const double *w, const double *prev, double *total, double *traces, \
-     Py_ssize_t n)
+     const double *att, const double *w, const double *prev, double *total, double *trace,  \
+     double *traces, Py_ssize_t n)
 
 AVX2 static void run_batch_avx2 RUN_BATCH_ARGS RUN_BATCH_BODY
 static void run_batch_baseline RUN_BATCH_ARGS RUN_BATCH_BODY
@@ -667,7 +669,7 @@ static void finish_dispatch FINISH_ARGS
 static void run_batch RUN_BATCH_ARGS
 {
     (use_avx2 ? run_batch_avx2 : run_batch_baseline)(s, st, before, q_first, att, w, prev,
-                                                     total, traces, n);
+                                                     total, trace, traces, n);
 }
 
 PyDoc_STRVAR(isa_doc,
@@ -862,15 +864,15 @@ static PyObject *py_summary(PyObject *self, PyObject *arg)
 }
 
 PyDoc_STRVAR(batch_doc,
-"batch(state, stamps, last_ns, q_first, att, w, prev, total, traces)\n\n"
+"batch(state, stamps, last_ns, q_first, att, w, prev, total, trace, traces)\n\n"
 "n steps (Budget.steps_summary): stamps int64 (n,) the samples' stamps, last_ns the stamp\n"
 "before the first (each step h = (stamp - previous) / 1e9 s), q_first float64 (4,) the\n"
 "attitude before the first step, att float64 (n, 4) the attitude after each, w float64 (n, 3)\n"
 "the samples' rates, prev float64 (3,) the rate before the first sample (each step's rate is\n"
 "then the mean of its two ends, point-rate sensors) or None (the sample's rate, interval\n"
 "averages); state updated in place; total float64 (n, 6) receives the six entries of the\n"
-"total covariance after each step, traces float64 (n, 5) (or None: not computed) each term's\n"
-"trace.");
+"total covariance after each step and trace float64 (n,) its trace ((xx + yy) + zz), traces\n"
+"float64 (n, 5) (or None: not computed) each term's trace.");
 
 static PyObject *py_batch(PyObject *self, PyObject *args)
 {
@@ -880,17 +882,17 @@ static PyObject *py_batch(PyObject *self, PyObject *args)
     Py_ssize_t n;
     int nbuf = 0, ok = 1;
     (void)self;
-    if (!PyArg_ParseTuple(args, "w*y*Ly*y*y*Ow*O", &b[0], &b[1], &last_ns, &b[2], &b[3], &b[4],
-                          &prev_obj, &b[5], &traces_obj))
+    if (!PyArg_ParseTuple(args, "w*y*Ly*y*y*Ow*w*O", &b[0], &b[1], &last_ns, &b[2], &b[3],
+                          &b[4], &prev_obj, &b[5], &b[6], &traces_obj))
         return NULL;
-    nbuf = 6;
+    nbuf = 7;
     if (prev_obj != Py_None) {
         if (PyObject_GetBuffer(prev_obj, &b[nbuf], PyBUF_C_CONTIGUOUS) < 0)
             ok = 0;
         else
             nbuf++;
     }
-    int prev_at = prev_obj != Py_None ? 6 : -1;
+    int prev_at = prev_obj != Py_None ? 7 : -1;
     int traces_at = -1;
     if (ok && traces_obj != Py_None) {
         if (PyObject_GetBuffer(traces_obj, &b[nbuf], PyBUF_WRITABLE | PyBUF_C_CONTIGUOUS) < 0)
@@ -905,6 +907,7 @@ static PyObject *py_batch(PyObject *self, PyObject *args)
                || b[3].len != n * (Py_ssize_t)(4 * sizeof(double))
                || b[4].len != n * (Py_ssize_t)(3 * sizeof(double))
                || b[5].len != n * (Py_ssize_t)(6 * sizeof(double))
+               || b[6].len != n * (Py_ssize_t)sizeof(double)
                || (prev_at >= 0 && b[prev_at].len != (Py_ssize_t)(3 * sizeof(double)))
                || (traces_at >= 0
                    && b[traces_at].len != n * (Py_ssize_t)(TERMS * sizeof(double))))) {
@@ -921,9 +924,9 @@ static PyObject *py_batch(PyObject *self, PyObject *args)
     const long long *st = (const long long *)b[1].buf;
     const double *att = (const double *)b[3].buf, *w = (const double *)b[4].buf;
     const double *prev = prev_at >= 0 ? (const double *)b[prev_at].buf : NULL;
-    double *total = (double *)b[5].buf;
+    double *total = (double *)b[5].buf, *trace = (double *)b[6].buf;
     double *traces = traces_at >= 0 ? (double *)b[traces_at].buf : NULL;
-    run_batch(s, st, last_ns, (const double *)b[2].buf, att, w, prev, total, traces, n);
+    run_batch(s, st, last_ns, (const double *)b[2].buf, att, w, prev, total, trace, traces, n);
     Py_END_ALLOW_THREADS
     for (int i = 0; i < nbuf; i++)
         PyBuffer_Release(&b[i]);

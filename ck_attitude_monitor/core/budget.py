@@ -624,13 +624,14 @@ class Budget:
     def steps_summary(self, stamps: np.ndarray, last_ns: int, q_first: tuple, att: np.ndarray,
                       w: np.ndarray, prev: Optional[tuple]) -> tuple:
         """
-        Run n steps; return the total ``(n, 6)`` after each and a function giving the traces.
+        Run n steps: the total ``(n, 6)`` after each, its trace ``(n,)``, the terms' traces.
 
         ``stamps`` int64 ``(n,)`` (each step from the stamp before, ``last_ns`` for the first),
         ``q_first`` the attitude before the first step, ``att`` ``(n, 4)`` the attitudes after
         each, ``w`` ``(n, 3)`` the samples' rates and ``prev`` the rate before the first: each
         step's rate is the mean of its ends (:func:`mean_rates`), or the sample's when ``prev``
-        is None. The traces' function returns each term's trace after each step ``(n, 5)``, in
+        is None. Returns ``(total, trace, traces)``: ``traces()`` gives each term's trace
+        after each step ``(n, 5)``, in
         the order of ``TERMS[1:]`` (0 for a term not engaged), frozen traces included; the
         compiled path computes them only when it is called, by running the steps again from the
         state before them.
@@ -638,25 +639,26 @@ class Budget:
         n = len(stamps)
         if not self.terms:                   # only what earlier settings left: constant
             traces, total = self.summary()
-            return np.tile(total, (n, 1)), lambda: np.tile(traces, (n, 1))
+            total = np.tile(total, (n, 1))
+            return total, _trace_of(total), lambda: np.tile(traces, (n, 1))
         if self._state is None:
             h = np.diff(stamps, prepend=last_ns) / NS_PER_S
             traces, total = self._steps_numpy(h, np.vstack([q_first, att[:-1]]), att,
                                               mean_rates(w, prev))
-            return total, lambda: traces
+            return total, _trace_of(total), lambda: traces
         args = (np.ascontiguousarray(stamps, dtype=np.int64), int(last_ns),
                 np.array(q_first, dtype=float), np.ascontiguousarray(att, dtype=float),
                 np.array(w, dtype=float, order='C'),
                 None if prev is None else np.array(prev, dtype=float))
         start = self._state.copy()
-        total = np.empty((n, 6))
+        total, trace = np.empty((n, 6)), np.empty(n)
 
         def traces() -> np.ndarray:
             out = np.empty((n, len(TERMS) - 1))
-            self._kernel.batch(start.copy(), *args, np.empty((n, 6)), out)
+            self._kernel.batch(start.copy(), *args, np.empty((n, 6)), np.empty(n), out)
             return out
-        self._kernel.batch(self._state, *args, total, None)
-        return total, traces
+        self._kernel.batch(self._state, *args, total, trace, None)
+        return total, trace, traces
 
     def _steps_numpy(self, h, q_before, q_after, w) -> tuple:
         c0 = rotation_components(*q_before.T)
@@ -686,6 +688,13 @@ class Budget:
         traces = tuple(self.frozen[name] + (on[name].trace() if name in on else 0.0)
                        for name in TERMS[1:])
         return traces, tuple(self.sigma)
+
+
+def _trace_of(six: np.ndarray) -> np.ndarray:
+    """Trace ``(xx + yy) + zz`` of each row of six entries (as the kernel sums it)."""
+    trace = six[:, 0] + six[:, 3]
+    trace += six[:, 5]
+    return trace
 
 
 def covariance_rows(b6: np.ndarray, offset: np.ndarray, iso: np.ndarray) -> np.ndarray:

@@ -725,7 +725,7 @@ class AttitudeEstimator:
     def _run_budget(self, st: np.ndarray, w: np.ndarray, q_first: tuple,
                     att: np.ndarray) -> tuple:
         """
-        Run the budget's steps over a span: the total ``(n, 6)`` and the traces' function.
+        Run the budget's steps over a span: the total ``(n, 6)``, its trace, the traces' function.
 
         The traces (the shares) are computed only when they are read.
         """
@@ -775,12 +775,12 @@ class AttitudeEstimator:
             motion = MotionSummary(t_seg)
         seg = model.moments(motion, Formula(cfg.formula), cfg.order)
         live = t_seg > 0
-        seg = Moments(np.where(live, seg.m2, 0.0), np.where(live, seg.m4, 0.0), cfg.order)
+        # no moments at the segment's first sample (t = 0); scalars broadcast to the span
+        if not live.all() or np.shape(seg.m2) != st.shape or np.shape(seg.m4) != st.shape:
+            seg = Moments(np.where(live, seg.m2, 0.0), np.where(live, seg.m4, 0.0), cfg.order)
         m2, m4 = self._offset_m2 + seg.m2, self._offset_m4 + seg.m4
         phi2 = m2 + (m4 if cfg.order >= 4 else 0.0)
-        kt = None
-        if self._kt_exact is not None and model.exact_kt():
-            kt = self._kt_exact + model.k * t_seg
+        exact = self._kt_exact if self._kt_exact is not None and model.exact_kt() else None
         valid = np.broadcast_to(model.validity(motion, seg)[0], st.shape).copy()
         probability = cfg.bound_probability
         if self._gap_note:
@@ -790,6 +790,7 @@ class AttitudeEstimator:
                 return np.full(st.shape, math.pi)
         else:
             def bound() -> np.ndarray:
+                kt = None if exact is None else exact + model.k * t_seg
                 return psi_quantile_array(probability, phi2, kt)
         offset = self._offset_cov.copy()
         white_iso = None
@@ -819,9 +820,7 @@ class AttitudeEstimator:
         ``(offset, iso)`` (else None): then bound and covariance take one compiled pass.
         """
         white_covariance, white_iso = white
-        b6, traces = budget_sums
-        extra = b6[:, 0] + b6[:, 3]
-        extra += b6[:, 5]
+        b6, extra, traces = budget_sums
         total_phi2 = phi2 + extra
         valid &= extra <= VALID_VARIANCE
         probability = self.config.bound_probability
