@@ -296,9 +296,13 @@ def timed_interleaved(jobs: list, repeat: int) -> list:
 
     Interleaved, so that a slow spell of the shared machine hits every path of a round, not
     all repetitions of one path: the ratios between paths are what the benchmark reports.
+    One untimed round first: one-time costs (a quantile table built on first use, the first
+    touch of fresh memory) are not the throughput.
     """
     rates = [[] for _ in jobs]
     counts = [None] * len(jobs)
+    for fn, arg in jobs:
+        fn(arg)
     for _ in range(repeat):
         for i, (fn, arg) in enumerate(jobs):
             t0 = time.perf_counter()
