@@ -11,8 +11,9 @@
  *
  * The loops run on vectors of four doubles (GCC vector extensions): a step on the columns of
  * its 3x3 matrices, the bound on four rows at a time. Each entry sees the element-wise
- * operations of the Python formulas; only the sums of a Frobenius product and of the symmetric
- * product run in another order (rounding, ~1e-16). They are compiled twice, for AVX2 and for
+ * operations of the Python formulas, except: the sums of a Frobenius product run in another
+ * order, and the total is kept as S = sum of C Y^T with Sigma = S + S^T (half the products a
+ * step); rounding only, ~1e-16 a step. They are compiled twice, for AVX2 and for
  * the baseline instruction set, and the CPU picks at import (set_isa for the tests): no FMA in
  * either (-ffp-contract=off), so both give the same numbers, bit for bit.
  *
@@ -112,6 +113,14 @@ static const int OFF_J[6] = {1, 2, 0, 2, 0, 1};
 typedef double v4 __attribute__((vector_size(32)));
 typedef long long v4i __attribute__((vector_size(32)));
 #define INLINE static inline __attribute__((always_inline))
+/* lanes of one vector, or of two (4..7: the second's) */
+#if defined(__clang__)
+#define PICK(q, a, b, c, d) __builtin_shufflevector((q), (q), a, b, c, d)
+#define PICK2(p, q, a, b, c, d) __builtin_shufflevector((p), (q), a, b, c, d)
+#else
+#define PICK(q, a, b, c, d) __builtin_shuffle((q), (v4i){a, b, c, d})
+#define PICK2(p, q, a, b, c, d) __builtin_shuffle((p), (q), (v4i){a, b, c, d})
+#endif
 
 /* Which instruction set runs the loops: AVX2 where the CPU has it, else the baseline (SSE2 on
  * x86-64, NEON on ARM); both run the same element-wise operations, so the numbers are the same
@@ -126,7 +135,8 @@ static int use_avx2 = 0;
 #endif
 
 typedef struct {
-    v4 a[3], k[3], hm[3], gsf[3], gmis[6], sig[3];
+    v4 a[3], k[3], hm[3], gsf[3], gmis[6];
+    v4 half_sigma[3];                        /* S with S + S^T the total (columns) */
     v4 vb;                                   /* the bias variances per axis */
     double rw_t, rw_tr, gm_tr;
     int on[TERMS];
@@ -163,24 +173,27 @@ static void vstate_load(const double *s, VState *v)
     for (int m = 0; m < 6; m++)
         v->gmis[m] = column(s + S_MIS_G, m, 6);
     const double *sg = s + S_SIGMA;             /* (xx, xy, xz, yy, yz, zz) */
-    v->sig[0] = (v4){sg[0], sg[1], sg[2], 0.0};
-    v->sig[1] = (v4){sg[1], sg[3], sg[4], 0.0};
-    v->sig[2] = (v4){sg[2], sg[4], sg[5], 0.0};
+    v->half_sigma[0] = 0.5 * (v4){sg[0], sg[1], sg[2], 0.0};
+    v->half_sigma[1] = 0.5 * (v4){sg[1], sg[3], sg[4], 0.0};
+    v->half_sigma[2] = 0.5 * (v4){sg[2], sg[4], sg[5], 0.0};
     v->vb = (v4){s[P_VB], s[P_VB + 1], s[P_VB + 2], 0.0};
     v->rw_t = s[S_RW_T];
     v->rw_tr = s[S_RW_TR];
     v->gm_tr = s[S_GM_TR];
 }
 
-/* the six entries of the total: its lower triangle by columns (= the upper one by rows) */
-INLINE void sigma_six(const VState *v, double *out)
+/* the six entries (xx, xy, xz, yy, yz, zz) of the total S + S^T, and its trace */
+INLINE double sigma_six(const VState *v, double *out)
 {
-    out[0] = v->sig[0][0];
-    out[1] = v->sig[0][1];
-    out[2] = v->sig[0][2];
-    out[3] = v->sig[1][1];
-    out[4] = v->sig[1][2];
-    out[5] = v->sig[2][2];
+    const v4 *s = v->half_sigma;
+    v4 first = PICK2(s[0], s[1], 0, 1, 2, 5);                     /* S00 S10 S20 S11 */
+    v4 mirror = PICK2(PICK2(s[0], s[1], 0, 4, 0, 5), s[2], 0, 1, 4, 3);   /* S00 S01 S02 S11 */
+    v4 last = PICK2(s[1], s[2], 2, 6, 2, 6), last_mirror = PICK(s[2], 1, 2, 1, 2);
+    v4 head = first + mirror, tail = last + last_mirror;          /* + S12, S22 and S21, S22 */
+    memcpy(out, &head, sizeof(head));
+    out[4] = tail[0];
+    out[5] = tail[1];
+    return (head[0] + head[3]) + tail[1];
 }
 
 static void vstate_store(const VState *v, double *s)
@@ -201,11 +214,6 @@ static void vstate_store(const VState *v, double *s)
 
 /* budget.rotation_components of (w, x, y, z) as columns, in registers: column j is
  * base + sign * (2 (P + R)) with P, R the lanes' products (the same operations per entry) */
-#if defined(__clang__)
-#define PICK(q, a, b, c, d) __builtin_shufflevector((q), (q), a, b, c, d)
-#else
-#define PICK(q, a, b, c, d) __builtin_shuffle((q), (v4i){a, b, c, d})
-#endif
 
 INLINE void rotation_columns(const double *quat, v4 *c)
 {
@@ -228,6 +236,20 @@ INLINE double vdot9(const v4 *a, const v4 *b)
     return hsum3(a[0] * b[0] + a[1] * b[1] + a[2] * b[2]);
 }
 
+/* The same for three pairs at once: lanes 0 and 1 of the result hold the first two, lane 0 of
+ * *third the third, each summed as hsum3 does ((l0 + l1) + l2, lane 3 zero) */
+INLINE v4 vdot9_three(const v4 *a1, const v4 *b1, const v4 *a2, const v4 *b2, const v4 *a3,
+                      const v4 *b3, v4 *third)
+{
+    v4 t1 = a1[0] * b1[0] + a1[1] * b1[1] + a1[2] * b1[2];
+    v4 t2 = a2[0] * b2[0] + a2[1] * b2[1] + a2[2] * b2[2];
+    v4 t3 = a3[0] * b3[0] + a3[1] * b3[1] + a3[2] * b3[2];
+    v4 pairs = PICK2(t1, t2, 0, 4, 2, 6) + PICK2(t1, t2, 1, 5, 3, 7);   /* l0 + l1, l2 + l3 */
+    v4 single = PICK(t3, 0, 2, 0, 2) + PICK(t3, 1, 3, 1, 3);
+    *third = PICK(single, 0, 0, 0, 0) + PICK(single, 1, 1, 1, 1);
+    return PICK(pairs, 0, 1, 0, 1) + PICK(pairs, 2, 3, 2, 3);
+}
+
 /* One step (Budget.step): C at the step's ends c0, c1, mean rate w (lane 3 zero); the terms
  * that are on, in their order, add to X and W from their sums before the step, then the total
  * takes dSigma = C Y^T + Y C^T, Y = X + C diag(W) / 2 (W and the per-axis factors as vectors,
@@ -236,15 +258,19 @@ INLINE void vstep(VState *v, const double *s, double h, const v4 *c0, const v4 *
                   Weights *wt)
 {
     v4 c[3], x[3] = {{0.0}}, zero = {0.0}, wd = zero, hw = h * w;
-    double cc = 0.0;
+    double cc = 0.0, ck = 0.0, ch = 0.0;          /* C:C, C:K and C:H for the two traces */
     for (int j = 0; j < 3; j++)
         c[j] = 0.5 * (c0[j] + c1[j]);
-    if (v->on[1] || v->on[2])
-        cc = vdot9(c, c);                          /* shared by the two traces below */
-    if (v->on[0]) {                                          /* BiasTerm */
+    if (v->on[1] || v->on[2]) {
+        v4 third, dots = vdot9_three(c, c, c, v->k, c, v->hm, &third);
+        cc = dots[0];
+        ck = dots[1];
+        ch = third[0];
+    }
+    if (v->on[0]) {            /* BiasTerm (X starts at 0: the first term sets it, +0 or -0) */
         v4 hv = h * v->vb;
         for (int j = 0; j < 3; j++) {
-            x[j] = zero + hv[j] * v->a[j];
+            x[j] = hv[j] * v->a[j];
             v->a[j] = v->a[j] + h * c[j];
         }
         wd = wd + h * hv;
@@ -256,7 +282,7 @@ INLINE void vstep(VState *v, const double *s, double h, const v4 *c0, const v4 *
         for (int j = 0; j < 3; j++)
             x[j] = x[j] + qh * v->k[j];
         wd = wd + wq;
-        v->rw_tr += q * (h * (2.0 * vdot9(c, v->k)) + 2.0 * g * cc);
+        v->rw_tr += q * (h * (2.0 * ck) + 2.0 * g * cc);
         for (int j = 0; j < 3; j++)
             v->k[j] = v->k[j] + kk * c[j];
         v->rw_t = t0 + h;
@@ -268,7 +294,7 @@ INLINE void vstep(VState *v, const double *s, double h, const v4 *c0, const v4 *
         for (int j = 0; j < 3; j++)
             x[j] = x[j] + vg * v->hm[j];
         wd = wd + vq;
-        v->gm_tr += gv * (wt->grow * (2.0 * vdot9(c, v->hm)) + wt->quad * cc);
+        v->gm_tr += gv * (wt->grow * (2.0 * ch) + wt->quad * cc);
         for (int j = 0; j < 3; j++)
             v->hm[j] = wt->decay * v->hm[j] + wt->grow * c[j];
     }
@@ -285,7 +311,7 @@ INLINE void vstep(VState *v, const double *s, double h, const v4 *c0, const v4 *
         v4 vw = vh * w, w2 = w * w;
         for (int i = 0; i < 3; i++) {                /* pairs 2 i, 2 i + 1: columns i */
             int m0 = 2 * i, m1 = 2 * i + 1;
-            v4 xm = zero + vw[OFF_J[m0]] * v->gmis[m0];
+            v4 xm = vw[OFF_J[m0]] * v->gmis[m0];
             xm = xm + vw[OFF_J[m1]] * v->gmis[m1];
             x[i] = x[i] + xm;
             v->gmis[m0] = v->gmis[m0] + c[i] * hw[OFF_J[m0]];
@@ -297,14 +323,11 @@ INLINE void vstep(VState *v, const double *s, double h, const v4 *c0, const v4 *
     v4 half = 0.5 * wd;
     for (int j = 0; j < 3; j++)
         x[j] = x[j] + half[j] * c[j];
-    for (int b = 0; b < 3; b++) {                     /* column b of C Y^T + Y C^T */
+    for (int b = 0; b < 3; b++) {          /* column b of C Y^T (the total is S + S^T) */
         v4 d = c[0] * x[0][b];
         d = d + c[1] * x[1][b];
         d = d + c[2] * x[2][b];
-        d = d + x[0] * c[0][b];
-        d = d + x[1] * c[1][b];
-        d = d + x[2] * c[2][b];
-        v->sig[b] = v->sig[b] + d;
+        v->half_sigma[b] = v->half_sigma[b] + d;
     }
 }
 
@@ -355,8 +378,7 @@ INLINE void run_steps(
         vstep(&v, local, h, c0, c1, rate, &wt);
         for (int j = 0; j < 3; j++)
             c0[j] = c1[j];
-        sigma_six(&v, total + 6 * k);
-        trace[k] = (v.sig[0][0] + v.sig[1][1]) + v.sig[2][2];
+        trace[k] = sigma_six(&v, total + 6 * k);
         if (traces != NULL)
             vtraces(&v, local, traces + TERMS * k);
     }
