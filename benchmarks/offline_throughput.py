@@ -22,6 +22,10 @@ test/test_benchmarks_smoke.py). The naive path and ``analyze`` are compared like
 the same bag, the same message count, the bound and covariance of every message computed by
 both (``analyze`` also writes them to an output bag). Results carry ``stamp`` (commit, date,
 machine: benchmarks/stamp.py); ``python benchmarks/report.py`` writes docs/benchmarks.md.
+
+The process runs with the allocator setting of the ``ck-attitude`` tools (tools/memory.py:
+freed batches reused, not page-faulted in again), recorded as ``allocator``;
+``--default-allocator`` measures glibc's default instead.
 """
 
 import argparse
@@ -47,6 +51,7 @@ from ck_attitude_monitor.core import integrator as integrator_module  # noqa: E4
 from ck_attitude_monitor.core.estimator import AttitudeEstimator, EstimatorConfig  # noqa: E402
 from ck_attitude_monitor.core.integrator import AttitudeIntegrator  # noqa: E402
 from ck_attitude_monitor.offline import AnalysisOptions, analyze  # noqa: E402
+from ck_attitude_monitor.tools.memory import keep_freed_memory  # noqa: E402
 import numpy as np  # noqa: E402
 from stamp import cpu_model, stamp  # noqa: E402
 
@@ -378,7 +383,7 @@ def _timed_rows(rows: list, arg, repeat: int, unit: str, results: dict) -> None:
 
 def budget_rows(args) -> dict:
     """Run the error budget's rows only (analyze and the core, white and every term on)."""
-    results = {'stamp': stamp(), 'messages': args.messages,
+    results = {'stamp': stamp(), 'messages': args.messages, 'allocator': args.allocator,
                'compiled kernel': integrator_module._kernel is not None,
                'compiled budget kernel': getattr(budget_kernel, '_ckernel', None) is not None}
     with tempfile.TemporaryDirectory(dir=os.environ.get('CK_BENCH_TMP')) as tmp:
@@ -408,11 +413,17 @@ def main(argv=None) -> int:
     parser.add_argument('--json', help='also write the results here')
     parser.add_argument('--budget-rows', action='store_true',
                         help='only the rows the error budget is judged by (issue 11)')
+    parser.add_argument('--default-allocator', action='store_true',
+                        help="glibc's default malloc thresholds, not the tools' setting")
     args = parser.parse_args(argv)
+    args.allocator = 'default' if args.default_allocator or not keep_freed_memory() else \
+        'tools (tools/memory.py)'
+    print(f'allocator: {args.allocator}', flush=True)
     if args.budget_rows:
         return budget_rows(args)
     results = {'stamp': stamp(), 'cpu': cpu_model(), 'cores': os.cpu_count(),
-               'messages': args.messages, 'naive_messages': args.naive_messages}
+               'messages': args.messages, 'naive_messages': args.naive_messages,
+               'allocator': args.allocator}
     with tempfile.TemporaryDirectory(dir=os.environ.get('CK_BENCH_TMP')) as tmp:
         tmp = Path(tmp)
         single, mixed, small = tmp / 'single', tmp / 'mixed', tmp / 'small'

@@ -11,6 +11,8 @@ import importlib
 import sys
 from typing import Optional, Sequence
 
+from .memory import keep_freed_memory
+
 #: The subcommands' modules, in the order of ``--help``.
 COMMANDS = ('predict', 'make_bags', 'analyze', 'calibrate', 'replay', 'demo')
 
@@ -27,6 +29,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
     """Run ``ck-attitude``; return the exit code."""
+    keep_freed_memory()                   # batches reuse freed memory (tools/memory.py)
     try:                                  # a Ctrl-C while the tools import is no traceback
         parser = build_parser()
         args = parser.parse_args(argv)

@@ -84,7 +84,9 @@ class Outcome:
 
 def run_job(job: Job) -> Outcome:
     """Analyse one bag; never raises for the bag's sake (the error is in the outcome)."""
+    from .memory import keep_freed_memory
     from .offline import analyze
+    keep_freed_memory()                   # in the worker's process, once (tools/memory.py)
     start, cpu = time.perf_counter(), time.process_time()
     summary, error = None, None
     try:
