@@ -37,6 +37,31 @@ def test_kernel_rejects_mismatched_arrays():
         kernel.point_batch(np.zeros(5, np.int64), np.zeros((5, 3)), b'immutable', np.zeros((2, 4)))
 
 
+def test_kernel_instruction_sets_give_the_same_attitudes(rng):
+    """The POINT loop's AVX2 and baseline builds agree bit for bit (uniform and jittered)."""
+    kernel = integrator_module._kernel
+    n = 30_000
+    steps = 1_000_000 + rng.integers(-300_000, 300_000, n - 1)
+    steps[:10_000] = 1_000_000
+    stamps = 10**9 + np.concatenate([[0], np.cumsum(steps)])
+    rates = rng.normal(0.0, 20.0, (n, 3))           # large steps: the exact sin/cos branch too
+    before = kernel.set_isa(None)
+    outs = []
+    try:
+        for isa in ('baseline', 'avx2'):
+            try:
+                kernel.set_isa(isa)
+            except ValueError:                      # not built for AVX2 here / no AVX2
+                kernel.set_isa('baseline')
+            outs.append(integrate(stamps, rates, RateSemantics.POINT))
+        assert kernel.set_isa(None) in ('baseline', 'avx2')
+        with pytest.raises(ValueError, match='baseline'):
+            kernel.set_isa('sse9')
+    finally:
+        kernel.set_isa(before)
+    assert np.array_equal(outs[0], outs[1])
+
+
 def test_compiled_and_numpy_batch_paths_agree(rng, monkeypatch):
     n = 50_000
     steps = 1_000_000 + rng.integers(-300_000, 300_000, n - 1)

@@ -8,7 +8,8 @@
  * formulas are those of integrator.magnus4_weights, integrator.magnus4_theta and
  * su2.exp_rotvec_c, in the same order of operations; the tests check this kernel against the
  * streaming path and the numpy batch path. On x86-64 the POINT loop runs in two-lane SSE2
- * form (below), bit for bit the scalar one (CK_KERNEL_SCALAR selects the scalar form there).
+ * form (below), bit for bit the scalar one (CK_KERNEL_SCALAR selects the scalar form there),
+ * built for the baseline and for AVX2 (chosen at import; set_isa for the tests).
  *
  * Also the estimator's batch screening (AttitudeEstimator._static_rejects and _span_end): the
  * rate limit over a batch, and the first time jump or gap of a span, in one pass each.
@@ -19,6 +20,7 @@
 #include <Python.h>
 #include <math.h>
 #include <stdint.h>
+#include <string.h>
 #if (defined(__SSE2__) || defined(_M_X64)) && !defined(CK_KERNEL_SCALAR)
 #include <emmintrin.h>
 #define CK_KERNEL_SSE2
@@ -353,7 +355,8 @@ ALWAYS_INLINE void quat_mul_renormalize(const __m128d a[4], const __m128d b[4], 
 /* The four components of a vector pair, one vector per component. */
 #define MAP4(v, f) do { (v)[0] = f(0); (v)[1] = f(1); (v)[2] = f(2); (v)[3] = f(3); } while (0)
 
-static int point_loop(const int64_t *t, const double *r, double *q, double *out, Py_ssize_t n)
+ALWAYS_INLINE int point_loop_body(const int64_t *t, const double *r, double *q, double *out,
+                                  Py_ssize_t n)
 {
     point_state ps;
     point_operands ring[POINT_LAG];     /* sample j at ring[SLOT(j)] */
@@ -402,6 +405,35 @@ static int point_loop(const int64_t *t, const double *r, double *q, double *out,
 #undef LAST_PROVISIONAL
 #undef HIGH_LANE
     return ps.rising;
+}
+
+/* The loop built twice: for the baseline (SSE2) and, on x86-64 with GCC or clang, for AVX2 (the
+ * same intrinsics in VEX form: fewer register moves, the same operations; no FMA in either). */
+#if defined(__x86_64__) && defined(__GNUC__)
+#define CK_KERNEL_AVX2
+__attribute__((target("avx2"))) static int point_loop_avx2(const int64_t *t, const double *r,
+                                                           double *q, double *out,
+                                                           Py_ssize_t n)
+{
+    return point_loop_body(t, r, q, out, n);
+}
+#endif
+
+static int point_loop_sse2(const int64_t *t, const double *r, double *q, double *out,
+                           Py_ssize_t n)
+{
+    return point_loop_body(t, r, q, out, n);
+}
+
+static int use_avx2 = 0;                 /* set at import where the CPU has AVX2 (set_isa) */
+
+static int point_loop(const int64_t *t, const double *r, double *q, double *out, Py_ssize_t n)
+{
+#ifdef CK_KERNEL_AVX2
+    if (use_avx2)
+        return point_loop_avx2(t, r, q, out, n);
+#endif
+    return point_loop_sse2(t, r, q, out, n);
 }
 #else
 static int point_loop(const int64_t *t, const double *r, double *q, double *out, Py_ssize_t n)
@@ -577,7 +609,45 @@ static PyObject *span_end(PyObject *self, PyObject *args)
     return Py_BuildValue("(nO)", k, event ? Py_True : Py_False);
 }
 
+#ifdef CK_KERNEL_AVX2
+#define HAS_AVX2() __builtin_cpu_supports("avx2")
+#else
+#define HAS_AVX2() 0
+#endif
+
+PyDoc_STRVAR(set_isa_doc,
+"set_isa(name) -> str\n\n"
+"Run the POINT loop with 'avx2' (if built and the CPU has it) or 'baseline'; None keeps the\n"
+"current choice. Returns the choice before the call (for the tests, which run both).");
+
+static PyObject *set_isa(PyObject *self, PyObject *arg)
+{
+    (void)self;
+#ifdef CK_KERNEL_AVX2
+    int *flag = &use_avx2;
+#else
+    int none = 0, *flag = &none;
+#endif
+    PyObject *before = PyUnicode_FromString(*flag ? "avx2" : "baseline");
+    if (before == NULL || arg == Py_None)
+        return before;
+    const char *name = PyUnicode_Check(arg) ? PyUnicode_AsUTF8(arg) : NULL;
+    if (name != NULL && strcmp(name, "baseline") == 0) {
+        *flag = 0;
+    } else if (name != NULL && strcmp(name, "avx2") == 0 && HAS_AVX2()) {
+        *flag = 1;
+    } else {
+        Py_DECREF(before);
+        PyErr_SetString(PyExc_ValueError,
+                        "kernel: set_isa takes 'baseline', or 'avx2' where it is built and the "
+                        "CPU has it");
+        return NULL;
+    }
+    return before;
+}
+
 static PyMethodDef methods[] = {
+    {"set_isa", set_isa, METH_O, set_isa_doc},
     {"point_batch", point_batch, METH_VARARGS, point_batch_doc},
     {"interval_batch", interval_batch, METH_VARARGS, interval_batch_doc},
     {"rates_within", rates_within, METH_VARARGS, rates_within_doc},
@@ -594,5 +664,8 @@ static struct PyModuleDef module = {
 
 PyMODINIT_FUNC PyInit__kernel(void)
 {
+#ifdef CK_KERNEL_AVX2
+    use_avx2 = HAS_AVX2() != 0;
+#endif
     return PyModule_Create(&module);
 }
