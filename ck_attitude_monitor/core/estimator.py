@@ -778,8 +778,12 @@ class AttitudeEstimator:
         # no moments at the segment's first sample (t = 0); scalars broadcast to the span
         if not live.all() or np.shape(seg.m2) != st.shape or np.shape(seg.m4) != st.shape:
             seg = Moments(np.where(live, seg.m2, 0.0), np.where(live, seg.m4, 0.0), cfg.order)
-        m2, m4 = self._offset_m2 + seg.m2, self._offset_m4 + seg.m4
+        if self._offset_m2 or self._offset_m4:       # a configuration change in the segment
+            m2, m4 = self._offset_m2 + seg.m2, self._offset_m4 + seg.m4
+        else:                                        # (0 + x is x: the same numbers)
+            m2, m4 = seg.m2, seg.m4
         phi2 = m2 + (m4 if cfg.order >= 4 else 0.0)
+        seg_phi2 = phi2 if m2 is seg.m2 else seg.phi2
         exact = self._kt_exact if self._kt_exact is not None and model.exact_kt() else None
         valid = np.broadcast_to(model.validity(motion, seg)[0], st.shape).copy()
         probability = cfg.bound_probability
@@ -802,7 +806,7 @@ class AttitudeEstimator:
                 scale = np.where(trace > 0, seg.phi2 / np.where(trace > 0, trace, 1.0), 0.0)
                 return (offset + shape * scale[:, None, None]).reshape(-1, 9)
         else:                                 # isotropic: phi2 / 3 on the diagonal
-            white_iso = (offset, seg.phi2 / 3.0)
+            white_iso = (offset, seg_phi2 / 3.0)
 
             def covariance() -> np.ndarray:
                 return offset.reshape(1, 9) + white_iso[1][:, None] * EYE9
