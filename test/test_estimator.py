@@ -86,6 +86,41 @@ def test_batch_equals_streaming_with_dense_events(rng, screening):
     assert stream_est.health.gaps > 100 and stream_est.health.resets >= 10
 
 
+def test_batch_screening_boundaries_match_streaming(screening, monkeypatch):
+    """
+    A rate exactly at max_rate passes and one ulp above is rejected; a spacing of exactly
+    max_gap is no gap and 1 ns more is; a step back of exactly backward_jump_reset is a
+    backward stamp and 1 ns more a time jump -- in the batch path as in add_sample, and only
+    the real events leave the vectorised spans (a false event would cost a scalar step).
+    """
+    scalar = []
+    one = AttitudeEstimator._scalar_one
+    monkeypatch.setattr(AttitudeEstimator, '_scalar_one',
+                        lambda self, i, *a: scalar.append(i) or one(self, i, *a))
+    cfg = EstimatorConfig(max_rate=2.0, max_gap=0.1, backward_jump_reset=0.5)
+    n = 400
+    stamps = (10**9 + np.arange(n) * 5 * MS).astype(np.int64)
+    rates = np.full((n, 3), 0.1)
+    rates[50] = (2.0, 0.0, 0.0)                              # |w| = max_rate: passes
+    rates[60] = (np.nextafter(2.0, 3.0), 0.0, 0.0)           # just above: rejected
+    rates[70] = (1.2, 1.6, 0.0)                              # 1.44 + 2.56 = 4 exactly
+    stamps[100:] += 100 * MS - 5 * MS                        # spacing exactly max_gap
+    stamps[200:] += 100 * MS + 1 - 5 * MS                    # 1 ns more: a gap
+    stamps[300] = stamps[299] - 500 * MS                     # back exactly 0.5 s: backward
+    stamps[350:] -= 505 * MS + 1                             # 1 ns more: a time jump
+    stream_est, batch_est = AttitudeEstimator(cfg), AttitudeEstimator(cfg)
+    stream = feed(stream_est, stamps, rates)
+    r = batch_est.add_samples(stamps, rates)
+    batch = np.column_stack([r.attitude, r.m2, r.m4, r.phi2, r.bound_rad, r.series_valid,
+                             r.covariance])
+    np.testing.assert_allclose(batch, stream, rtol=1e-12, atol=1e-15)
+    assert batch_est.health == stream_est.health
+    h = stream_est.health
+    assert h.rejected['rate_limit'] == 1 and h.rejected['backward_stamp'] == 1
+    assert h.gaps == 1 and h.resets == 1
+    assert scalar == [0, 200, 350]             # the first sample, the gap, the time jump
+
+
 def test_rejections_are_never_integrated():
     est = AttitudeEstimator()
     assert est.add_sample(1 * MS, 0.0, 0.0, 1.0) is None
