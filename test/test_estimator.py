@@ -88,10 +88,12 @@ def test_batch_equals_streaming_with_dense_events(rng, screening):
 
 def test_batch_screening_boundaries_match_streaming(screening, monkeypatch):
     """
+    The batch path's screening decides each boundary as add_sample does.
+
     A rate exactly at max_rate passes and one ulp above is rejected; a spacing of exactly
     max_gap is no gap and 1 ns more is; a step back of exactly backward_jump_reset is a
-    backward stamp and 1 ns more a time jump -- in the batch path as in add_sample, and only
-    the real events leave the vectorised spans (a false event would cost a scalar step).
+    backward stamp and 1 ns more a time jump. Only the real events leave the vectorised spans
+    (a false event would cost a scalar step).
     """
     scalar = []
     one = AttitudeEstimator._scalar_one
