@@ -15,6 +15,7 @@ from ck_attitude_monitor.core import integrator as integrator_module
 from ck_attitude_monitor.core.errors import ParameterError
 from ck_attitude_monitor.core.estimator import AttitudeEstimator, EstimatorConfig
 from ck_attitude_monitor.core.exact_law import maxwell_quantile
+from kernels import under_each_isa
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
@@ -428,19 +429,12 @@ def test_kernel_instruction_sets_give_the_same_numbers(rng, batch):
     b6[7:9, 0] = np.nan
     offset, iso = np.zeros(9), rng.uniform(0.0, 1e-6, n)
     iso[:7] = 0.0                        # zero covariances: bound 0
-    before = kernel.set_isa(None)
-    outs = []
-    try:
-        for isa in ('baseline', 'avx2'):
-            try:
-                kernel.set_isa(isa)
-            except ValueError:           # no AVX2 here: the baseline again
-                kernel.set_isa('baseline')
-            cov9 = np.empty((n, 9))
-            outs.append((run_changes(stamps, rates, batch),
-                         gchi.bound_iso_rows(0.99, b6, offset, iso, cov9), cov9))
-    finally:
-        kernel.set_isa(before)
+
+    def run() -> tuple:
+        cov9 = np.empty((n, 9))
+        return (run_changes(stamps, rates, batch),
+                gchi.bound_iso_rows(0.99, b6, offset, iso, cov9), cov9)
+    outs = under_each_isa(kernel, run)
     for a, b in zip(*outs):
         assert np.array_equal(a, b, equal_nan=True)
     assert (outs[0][1][:7] == 0.0).all() and (outs[0][1][9:] > 0.0).all()

@@ -41,6 +41,19 @@ def screening(request, monkeypatch):
     return request.param
 
 
+def batch_equals_streaming(config, stamps, rates):
+    """Assert the batch path gives add_sample's rows and counters; return the health."""
+    stream_est, batch_est = AttitudeEstimator(config), AttitudeEstimator(config)
+    stream = feed(stream_est, stamps, rates)
+    r = batch_est.add_samples(stamps, rates)
+    batch = np.column_stack([r.attitude, r.m2, r.m4, r.phi2, r.bound_rad, r.series_valid,
+                             r.covariance])
+    assert batch.shape == stream.shape
+    np.testing.assert_allclose(batch, stream, rtol=1e-12, atol=1e-15)
+    assert batch_est.health == stream_est.health
+    return stream_est.health
+
+
 CONFIGS = [EstimatorConfig(),
            EstimatorConfig(noise_model='angle_white', angle_noise_stddev=1e-3),
            EstimatorConfig(noise_model='angle_white', differentiation_time=0.005,
@@ -50,16 +63,7 @@ CONFIGS = [EstimatorConfig(),
 @pytest.mark.parametrize('config', CONFIGS)
 def test_batch_equals_streaming_on_a_dirty_stream(rng, config, screening):
     stamps, rates = dirty_stream(rng)
-    stream_est = AttitudeEstimator(config)
-    stream = feed(stream_est, stamps, rates)
-    batch_est = AttitudeEstimator(config)
-    r = batch_est.add_samples(stamps, rates)
-    batch = np.column_stack([r.attitude, r.m2, r.m4, r.phi2, r.bound_rad, r.series_valid,
-                             r.covariance])
-    assert batch.shape == stream.shape
-    np.testing.assert_allclose(batch, stream, rtol=1e-12, atol=1e-15)
-    assert batch_est.health == stream_est.health
-    h = stream_est.health
+    h = batch_equals_streaming(config, stamps, rates)
     assert h.rejected == {'non_finite': 2, 'rate_limit': 1, 'zero_stamp': 1,
                           'duplicate_stamp': 1, 'backward_stamp': 1, 'no_gyro_data': 0}
     assert h.gaps == 1
@@ -76,14 +80,8 @@ def test_batch_equals_streaming_with_dense_events(rng, screening):
     for j in jumps:                                  # backward jumps beyond 1 s: resets
         stamps[j:] -= 3000 * MS
     rates = rng.normal(0.0, 0.5, (n, 3))
-    stream_est, batch_est = AttitudeEstimator(), AttitudeEstimator()
-    stream = feed(stream_est, stamps, rates)
-    r = batch_est.add_samples(stamps, rates)
-    batch = np.column_stack([r.attitude, r.m2, r.m4, r.phi2, r.bound_rad, r.series_valid,
-                             r.covariance])
-    np.testing.assert_allclose(batch, stream, rtol=1e-12, atol=1e-15)
-    assert batch_est.health == stream_est.health
-    assert stream_est.health.gaps > 100 and stream_est.health.resets >= 10
+    h = batch_equals_streaming(EstimatorConfig(), stamps, rates)
+    assert h.gaps > 100 and h.resets >= 10
 
 
 def test_batch_screening_boundaries_match_streaming(screening, monkeypatch):
@@ -110,14 +108,7 @@ def test_batch_screening_boundaries_match_streaming(screening, monkeypatch):
     stamps[200:] += 100 * MS + 1 - 5 * MS                    # 1 ns more: a gap
     stamps[300] = stamps[299] - 500 * MS                     # back exactly 0.5 s: backward
     stamps[350:] -= 505 * MS + 1                             # 1 ns more: a time jump
-    stream_est, batch_est = AttitudeEstimator(cfg), AttitudeEstimator(cfg)
-    stream = feed(stream_est, stamps, rates)
-    r = batch_est.add_samples(stamps, rates)
-    batch = np.column_stack([r.attitude, r.m2, r.m4, r.phi2, r.bound_rad, r.series_valid,
-                             r.covariance])
-    np.testing.assert_allclose(batch, stream, rtol=1e-12, atol=1e-15)
-    assert batch_est.health == stream_est.health
-    h = stream_est.health
+    h = batch_equals_streaming(cfg, stamps, rates)
     assert h.rejected['rate_limit'] == 1 and h.rejected['backward_stamp'] == 1
     assert h.gaps == 1 and h.resets == 1
     assert scalar == [0, 200, 350]             # the first sample, the gap, the time jump

@@ -10,6 +10,7 @@ from ck_attitude_monitor.core.integrator import (AttitudeIntegrator, integrate, 
 from ck_attitude_monitor.core.su2 import (error_operator, exp_rotvec_c, exp_rotvec_into, quat_mul,
                                           su2_angle)
 from ck_attitude_monitor.synth import ConingMotion, Stamps
+from kernels import under_each_isa
 import numpy as np
 import pytest
 
@@ -45,21 +46,15 @@ def test_kernel_instruction_sets_give_the_same_attitudes(rng):
     steps[:10_000] = 1_000_000
     stamps = 10**9 + np.concatenate([[0], np.cumsum(steps)])
     rates = rng.normal(0.0, 20.0, (n, 3))           # large steps: the exact sin/cos branch too
-    before = kernel.set_isa(None)
-    outs = []
+    outs = under_each_isa(kernel, lambda: integrate(stamps, rates, RateSemantics.POINT))
+    assert np.array_equal(outs[0], outs[1])
+    before = kernel.set_isa('baseline')
     try:
-        for isa in ('baseline', 'avx2'):
-            try:
-                kernel.set_isa(isa)
-            except ValueError:                      # not built for AVX2 here / no AVX2
-                kernel.set_isa('baseline')
-            outs.append(integrate(stamps, rates, RateSemantics.POINT))
-        assert kernel.set_isa(None) in ('baseline', 'avx2')
+        assert kernel.set_isa(None) == 'baseline'
         with pytest.raises(ValueError, match='baseline'):
             kernel.set_isa('sse9')
     finally:
         kernel.set_isa(before)
-    assert np.array_equal(outs[0], outs[1])
 
 
 def test_compiled_and_numpy_batch_paths_agree(rng, monkeypatch):
