@@ -106,10 +106,9 @@ static const int OFF_J[6] = {1, 2, 0, 2, 0, 1};
 
 /* -- the step on column vectors ------------------------------------------------------------
  * A 3x3 matrix is held as its three columns, each a vector of four doubles (rows 0..2, lane 3
- * zero); a step's operations are the element-wise ones of budget.py on whole columns, so each
- * entry sees the same operations as in the Python formulas (only the sums of the Frobenius
- * products and of C Y^T + Y C^T run in another order: rounding). The running sums stay in
- * vectors for a whole batch and go back to the state buffer (its row-major layout) at its end. */
+ * zero); a step's operations are the element-wise ones of budget.py on whole columns (the
+ * exceptions, rounding only, in the header). The running sums stay in vectors for a whole batch
+ * and go back to the state buffer (its row-major layout) at its end. */
 typedef double v4 __attribute__((vector_size(32)));
 typedef long long v4i __attribute__((vector_size(32)));
 #define INLINE static inline __attribute__((always_inline))
