@@ -1,17 +1,20 @@
 """The compiled kernels' instruction-set builds, for the tests that compare them."""
 
 
-def under_each_isa(kernel, run) -> list:
-    """
-    Return ``[run() on the baseline build, run() on the AVX2 build]``.
+ISAS = ('baseline', 'avx2', 'avx512')
 
-    Where there is no AVX2 build (or no AVX2), the second run is the baseline again. The
+
+def under_each_isa(kernel, run, isas=ISAS) -> list:
+    """
+    Return ``run()`` on each instruction-set build, the baseline first.
+
+    Where a build is missing (or the CPU lacks it), that run is the baseline again. The
     kernel's choice is restored afterwards.
     """
     before = kernel.set_isa(None)
     outs = []
     try:
-        for isa in ('baseline', 'avx2'):
+        for isa in isas:
             try:
                 kernel.set_isa(isa)
             except ValueError:

@@ -387,6 +387,20 @@ def test_bound_pass_writes_the_covariances_of_covariance_rows(rng, monkeypatch, 
     assert np.all(bound > 0.0)
 
 
+def assert_equal_to_rounding(got: np.ndarray, ref: np.ndarray) -> None:
+    """
+    Assert rows of :func:`run_changes` agree to rounding.
+
+    Each entry to 1e-12 of itself, a covariance entry to 1e-12 of its matrix's trace (an
+    off-diagonal entry that cancels to ~1e-4 of the diagonal carries the diagonal's rounding).
+    """
+    assert got.shape == ref.shape
+    scale = np.abs(ref)
+    trace = ref[:, 9] + ref[:, 13] + ref[:, 17]
+    scale[:, 9:18] = np.maximum(scale[:, 9:18], trace[:, None])
+    assert np.all(np.abs(got - ref) <= 1e-12 * scale)
+
+
 @pytest.mark.parametrize('batch', [False, True], ids=['streaming', 'batch'])
 def test_compiled_budget_equals_the_python_path(rng, monkeypatch, batch):
     """
@@ -402,12 +416,7 @@ def test_compiled_budget_equals_the_python_path(rng, monkeypatch, batch):
         m.setattr(budget_module, '_ckernel', None)
         python = run_changes(stamps, rates, batch)
     assert compiled.shape == python.shape == (len(stamps) - 2, 24)   # NaN, duplicate out
-    # each entry to 1e-12 of itself, a covariance entry to 1e-12 of its matrix's trace (an
-    # off-diagonal entry that cancels to ~1e-4 of the diagonal carries the diagonal's rounding)
-    scale = np.abs(python)
-    trace = python[:, 9] + python[:, 13] + python[:, 17]
-    scale[:, 9:18] = np.maximum(scale[:, 9:18], trace[:, None])
-    assert np.all(np.abs(compiled - python) <= 1e-12 * scale)
+    assert_equal_to_rounding(compiled, python)
     assert np.all(compiled[:, -5:].max(axis=0) > 0)        # every term contributed
 
 
@@ -415,10 +424,11 @@ def test_compiled_budget_equals_the_python_path(rng, monkeypatch, batch):
 @pytest.mark.parametrize('batch', [False, True], ids=['streaming', 'batch'])
 def test_kernel_instruction_sets_give_the_same_numbers(rng, batch):
     """
-    The kernel's AVX2 and baseline loops give the same outputs, bit for bit.
+    The kernel's AVX-512 and AVX2 loops give the same outputs bit for bit, the baseline's to 1e-12.
 
-    (Both run the same element-wise operations without FMA; on a CPU without AVX2 only the
-    baseline can run, and this test compares it with itself after a second run.)
+    (The vector builds run the same element-wise operations without FMA; the baseline runs the
+    scalar step, and the bound's vector code. On a CPU without one of them the baseline runs
+    in its place, and the test compares it with itself.)
     """
     kernel = budget_module._ckernel
     stamps, rates = dirty_stream(rng)
@@ -434,10 +444,13 @@ def test_kernel_instruction_sets_give_the_same_numbers(rng, batch):
         cov9 = np.empty((n, 9))
         return (run_changes(stamps, rates, batch),
                 gchi.bound_iso_rows(0.99, b6, offset, iso, cov9), cov9)
-    outs = under_each_isa(kernel, run)
-    for a, b in zip(*outs):
+    base, avx2, avx512 = under_each_isa(kernel, run)
+    for a, b in zip(avx2, avx512):                   # the same vector code, bit for bit
         assert np.array_equal(a, b, equal_nan=True)
-    assert (outs[0][1][:7] == 0.0).all() and (outs[0][1][9:] > 0.0).all()
+    for a, b in zip(base[1:], avx2[1:]):             # the bound: vector code in every build
+        assert np.array_equal(a, b, equal_nan=True)
+    assert_equal_to_rounding(base[0], avx2[0])       # the baseline's own scalar step
+    assert (base[1][:7] == 0.0).all() and (base[1][9:] > 0.0).all()
 
 
 def test_set_isa_rejects_unknown_names():
@@ -448,7 +461,7 @@ def test_set_isa_rejects_unknown_names():
     try:
         assert kernel.set_isa(None) == 'baseline'
         with pytest.raises(ValueError, match='baseline'):
-            kernel.set_isa('avx512')
+            kernel.set_isa('sse9')
         assert kernel.set_isa(None) == 'baseline'
     finally:
         kernel.set_isa(before)

@@ -46,7 +46,8 @@ def test_kernel_instruction_sets_give_the_same_attitudes(rng):
     steps[:10_000] = 1_000_000
     stamps = 10**9 + np.concatenate([[0], np.cumsum(steps)])
     rates = rng.normal(0.0, 20.0, (n, 3))           # large steps: the exact sin/cos branch too
-    outs = under_each_isa(kernel, lambda: integrate(stamps, rates, RateSemantics.POINT))
+    outs = under_each_isa(kernel, lambda: integrate(stamps, rates, RateSemantics.POINT),
+                          ('baseline', 'avx2'))
     assert np.array_equal(outs[0], outs[1])
     before = kernel.set_isa('baseline')
     try:

@@ -9,13 +9,16 @@
  * Gauss-Markov decay is step-exact (e^{-h/tau}, beta - 1 + e^{-beta} by its Taylor series below
  * 0.1). The tests check this kernel against the Python streaming and numpy batch paths to 1e-12.
  *
- * The loops run on vectors of four doubles (GCC vector extensions): a step on the columns of
- * its 3x3 matrices, the bound on four rows at a time. Each entry sees the element-wise
- * operations of the Python formulas, except: the sums of a Frobenius product run in another
- * order, and the total is kept as S = sum of C Y^T with Sigma = S + S^T (half the products a
- * step); rounding only, ~1e-16 a step. They are compiled twice, for AVX2 and for
- * the baseline instruction set, and the CPU picks at import (set_isa for the tests): no FMA in
- * either (-ffp-contract=off), so both give the same numbers, bit for bit.
+ * Two forms of the batch step. The vector form (AVX-512VL and AVX2 builds) runs on vectors of
+ * four doubles (GCC vector extensions): a step on the columns of its 3x3 matrices; each entry
+ * sees the element-wise operations of the Python formulas, except: the sums of a Frobenius
+ * product run in another order, and the total is kept as S = sum of C Y^T with Sigma = S + S^T
+ * (half the products a step); rounding only, ~1e-16 a step. The scalar form (the baseline
+ * build: x86-64 without AVX2, ARM, where the compiler splits 256-bit vectors and the vector
+ * form costs 3-4x as much) is the Python formulas in their order; every streaming step takes
+ * it. The bound runs four rows at a time in the vector builds and row by row in the baseline,
+ * the same operations. The CPU picks the build at import (set_isa for the tests); no FMA
+ * anywhere (-ffp-contract=off): the vector builds agree bit for bit, the bound in every build.
  *
  * All state lives in one float64 buffer (layout below, mirrored by budget.py): the parameters,
  * the terms' running sums, the total covariance and the frozen traces of earlier settings.
@@ -100,9 +103,177 @@ static void gm_weights(double tau, double h, Weights *wt)
     wt->quad = 2.0 * tau * tau * beta_minus_one_plus_exp(beta);
 }
 
-/* misalignment: g_ij = int C[:, i] w_j, (i, j) off-diagonal in the order of budget._OFFDIAG:
- * pair m has i = m / 2 and j = OFF_J[m] */
+/* misalignment: g_ij = int C[:, i] w_j, (i, j) off-diagonal in the order of budget._OFFDIAG
+ * (pair m has i = m / 2) */
+static const int OFF_I[6] = {0, 0, 1, 1, 2, 2};
 static const int OFF_J[6] = {1, 2, 0, 2, 0, 1};
+
+/* -- the scalar step: the baseline build's (SSE2 on x86-64 without AVX2, ARM), and every
+ * streaming step -------------------------------------------------------------------------
+ * The Python formulas in their order, on the state buffer directly (row-major sums, the six
+ * entries of the total): what the generic vector code below costs 3-4x as much as where the
+ * compiler splits its 256-bit vectors. */
+/* budget.rotation_components: row-major C (world from body) of (w, x, y, z) */
+static void rotation(const double *q, double *c)
+{
+    double w = q[0], x = q[1], y = q[2], z = q[3];
+    double xx = x * x, yy = y * y, zz = z * z;
+    double xy = x * y, xz = x * z, yz = y * z, wx = w * x, wy = w * y, wz = w * z;
+    c[0] = 1.0 - 2.0 * (yy + zz);
+    c[1] = 2.0 * (xy - wz);
+    c[2] = 2.0 * (xz + wy);
+    c[3] = 2.0 * (xy + wz);
+    c[4] = 1.0 - 2.0 * (xx + zz);
+    c[5] = 2.0 * (yz - wx);
+    c[6] = 2.0 * (xz - wy);
+    c[7] = 2.0 * (yz + wx);
+    c[8] = 1.0 - 2.0 * (xx + yy);
+}
+
+/* budget._sym_product: six entries of a b^T + b a^T */
+static void sym_product(const double *a, const double *b, double *out)
+{
+    double d00 = a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
+    double d11 = a[3] * b[3] + a[4] * b[4] + a[5] * b[5];
+    double d22 = a[6] * b[6] + a[7] * b[7] + a[8] * b[8];
+    out[0] = d00 + d00;
+    out[1] = a[0] * b[3] + a[1] * b[4] + a[2] * b[5] + b[0] * a[3] + b[1] * a[4] + b[2] * a[5];
+    out[2] = a[0] * b[6] + a[1] * b[7] + a[2] * b[8] + b[0] * a[6] + b[1] * a[7] + b[2] * a[8];
+    out[3] = d11 + d11;
+    out[4] = a[3] * b[6] + a[4] * b[7] + a[5] * b[8] + b[3] * a[6] + b[4] * a[7] + b[5] * a[8];
+    out[5] = d22 + d22;
+}
+
+/* budget._dot9: Frobenius product */
+static double dot9(const double *a, const double *b)
+{
+    return (a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3] + a[4] * b[4]
+            + a[5] * b[5] + a[6] * b[6] + a[7] * b[7] + a[8] * b[8]);
+}
+
+/* One step (Budget.step) given C at the step's ends: the terms that are on, in their order,
+ * each adding to the step's X and W from its sums before the step, then the total. ``wt``
+ * caches the Gauss-Markov weights of the last step length (kept while it repeats). */
+static void step_c(double *s, double h, const double *c0, const double *c1, const double *w,
+                   Weights *wt)
+{
+    double c[9], x[9] = {0.0}, wd[3] = {0.0}, d[6], cc = 0.0;
+    for (int k = 0; k < 9; k++)
+        c[k] = 0.5 * (c0[k] + c1[k]);
+    if (s[P_ON + 1] || s[P_ON + 2])
+        cc = dot9(c, c);                           /* shared by the two traces below */
+    if (s[P_ON]) {                                           /* BiasTerm */
+        double *a = s + S_BIAS_A;
+        double hv[3] = {h * s[P_VB], h * s[P_VB + 1], h * s[P_VB + 2]};
+        for (int i = 0; i < 9; i += 3)
+            for (int j = 0; j < 3; j++)
+                x[i + j] = x[i + j] + hv[j] * a[i + j];
+        for (int j = 0; j < 3; j++)
+            wd[j] = wd[j] + h * hv[j];
+        for (int k = 0; k < 9; k++)
+            a[k] = a[k] + h * c[k];
+    }
+    if (s[P_ON + 1]) {                                       /* RandomWalkTerm */
+        double q = s[P_Q], t0 = s[S_RW_T], *kmat = s + S_RW_K;
+        double g = h * h * (3.0 * t0 + h) / 6.0;
+        double qh = q * h, wq = 2.0 * q * g;
+        for (int k = 0; k < 9; k++)
+            x[k] = x[k] + qh * kmat[k];
+        for (int j = 0; j < 3; j++)
+            wd[j] = wd[j] + wq;
+        s[S_RW_TR] += q * (h * (2.0 * dot9(c, kmat)) + 2.0 * g * cc);
+        double kk = h * (t0 + 0.5 * h);
+        for (int k = 0; k < 9; k++)
+            kmat[k] = kmat[k] + kk * c[k];
+        s[S_RW_T] = t0 + h;
+    }
+    if (s[P_ON + 2]) {                                       /* GaussMarkovTerm */
+        if (wt->h != h)
+            gm_weights(s[P_TAU], h, wt);
+        double v = s[P_VGM], *hm = s + S_GM_H;
+        double vg = v * wt->grow, vq = v * wt->quad;
+        for (int k = 0; k < 9; k++)
+            x[k] = x[k] + vg * hm[k];
+        for (int j = 0; j < 3; j++)
+            wd[j] = wd[j] + vq;
+        s[S_GM_TR] += v * (wt->grow * (2.0 * dot9(c, hm)) + wt->quad * cc);
+        for (int k = 0; k < 9; k++)
+            hm[k] = wt->decay * hm[k] + wt->grow * c[k];
+    }
+    if (s[P_ON + 3]) {                                       /* ScaleFactorTerm */
+        double *g = s + S_SF_G, vh = s[P_VSF] * h;
+        double vw[3] = {vh * w[0], vh * w[1], vh * w[2]};
+        double hw[3] = {h * w[0], h * w[1], h * w[2]};
+        for (int i = 0; i < 9; i += 3)
+            for (int j = 0; j < 3; j++)
+                x[i + j] = x[i + j] + vw[j] * g[i + j];
+        for (int j = 0; j < 3; j++)
+            wd[j] = wd[j] + vw[j] * (h * w[j]);
+        for (int i = 0; i < 9; i += 3)
+            for (int j = 0; j < 3; j++)
+                g[i + j] = g[i + j] + c[i + j] * hw[j];
+    }
+    if (s[P_ON + 4]) {                                       /* MisalignmentTerm */
+        double *g = s + S_MIS_G, vh = s[P_VMIS] * h;
+        double vw[3] = {vh * w[0], vh * w[1], vh * w[2]};
+        double hw[3] = {h * w[0], h * w[1], h * w[2]};
+        double xm[9] = {0.0};
+        for (int k = 0; k < 3; k++)
+            for (int m = 0; m < 6; m++)
+                xm[3 * k + OFF_I[m]] = xm[3 * k + OFF_I[m]] + vw[OFF_J[m]] * g[6 * k + m];
+        for (int k = 0; k < 9; k++)
+            x[k] = x[k] + xm[k];
+        double w0 = w[0] * w[0], w1 = w[1] * w[1], w2 = w[2] * w[2];
+        wd[0] = wd[0] + vh * (h * (w1 + w2));
+        wd[1] = wd[1] + vh * (h * (w0 + w2));
+        wd[2] = wd[2] + vh * (h * (w0 + w1));
+        for (int k = 0; k < 3; k++)
+            for (int m = 0; m < 6; m++)
+                g[6 * k + m] = g[6 * k + m] + c[3 * k + OFF_I[m]] * hw[OFF_J[m]];
+    }
+    /* C X^T + X C^T + C diag(W) C^T = C Y^T + Y C^T with Y = X + C diag(W) / 2 */
+    double half[3] = {0.5 * wd[0], 0.5 * wd[1], 0.5 * wd[2]};
+    for (int i = 0; i < 9; i += 3)
+        for (int j = 0; j < 3; j++)
+            x[i + j] = x[i + j] + half[j] * c[i + j];
+    sym_product(c, x, d);
+    double *sigma = s + S_SIGMA;
+    for (int k = 0; k < 6; k++)
+        sigma[k] = sigma[k] + d[k];
+}
+
+/* One step between attitudes (w, x, y, z). */
+static void step(double *s, double h, const double *qb, const double *qa, const double *w)
+{
+    double c0[9], c1[9];
+    Weights wt = {NAN, 0.0, 0.0, 0.0};
+    rotation(qb, c0);
+    rotation(qa, c1);
+    step_c(s, h, c0, c1, w, &wt);
+}
+
+/* Each term's trace now (frozen traces included; the sums' part only for a term that is on). */
+static void traces_now(const double *s, double *tr)
+{
+    for (int t = 0; t < TERMS; t++)
+        tr[t] = s[S_FROZEN + t];
+    if (s[P_ON]) {
+        const double *a = s + S_BIAS_A;
+        tr[0] += (s[P_VB] * (a[0] * a[0] + a[3] * a[3] + a[6] * a[6])
+                  + s[P_VB + 1] * (a[1] * a[1] + a[4] * a[4] + a[7] * a[7])
+                  + s[P_VB + 2] * (a[2] * a[2] + a[5] * a[5] + a[8] * a[8]));
+    }
+    if (s[P_ON + 1])
+        tr[1] += s[S_RW_TR];
+    if (s[P_ON + 2])
+        tr[2] += s[S_GM_TR];
+    if (s[P_ON + 3])
+        tr[3] += s[P_VSF] * dot9(s + S_SF_G, s + S_SF_G);
+    if (s[P_ON + 4])
+        tr[4] += s[P_VMIS] * (dot9(s + S_MIS_G, s + S_MIS_G)
+                              + dot9(s + S_MIS_G + 9, s + S_MIS_G + 9));
+}
+
 
 /* -- the step on column vectors ------------------------------------------------------------
  * A 3x3 matrix is held as its three columns, each a vector of four doubles (rows 0..2, lane 3
@@ -121,16 +292,29 @@ typedef long long v4i __attribute__((vector_size(32)));
 #define PICK2(p, q, a, b, c, d) __builtin_shuffle((p), (q), (v4i){a, b, c, d})
 #endif
 
-/* Which instruction set runs the loops: AVX2 where the CPU has it, else the baseline (SSE2 on
- * x86-64, NEON on ARM); both run the same element-wise operations, so the numbers are the same
- * (set_isa lets the tests run both). */
-static int use_avx2 = 0;
+/* Which instruction set runs the loops: the best the CPU has of AVX-512 (VL: the same 256-bit
+ * vectors with 32 registers, the budget's running sums stay in them), AVX2 and the baseline
+ * (SSE2 on x86-64, NEON on ARM); all run the same element-wise operations, so the numbers are
+ * the same (set_isa lets the tests run each). */
+enum { ISA_BASELINE, ISA_AVX2, ISA_AVX512, ISA_COUNT };
+static const char *const ISA_NAMES[ISA_COUNT] = {"baseline", "avx2", "avx512"};
+static int isa = ISA_BASELINE;
 #if defined(__x86_64__) && defined(__GNUC__)
 #define AVX2 __attribute__((target("avx2")))
-#define HAS_AVX2() __builtin_cpu_supports("avx2")
+#define AVX512 __attribute__((target("avx2,avx512f,avx512vl")))
+static int isa_supported(int which)
+{
+    if (which == ISA_AVX512)
+        return __builtin_cpu_supports("avx512f") && __builtin_cpu_supports("avx512vl");
+    return which == ISA_BASELINE || __builtin_cpu_supports("avx2");
+}
 #else                                        /* elsewhere (ARM: NEON): the baseline only */
 #define AVX2
-#define HAS_AVX2() 0
+#define AVX512
+static int isa_supported(int which)
+{
+    return which == ISA_BASELINE;
+}
 #endif
 
 typedef struct {
@@ -398,20 +582,38 @@ INLINE void run_steps(
      const double *att, const double *w, const double *prev, double *total, double *trace,  \
      double *traces, Py_ssize_t n)
 
+AVX512 static void run_batch_avx512 RUN_BATCH_ARGS RUN_BATCH_BODY
 AVX2 static void run_batch_avx2 RUN_BATCH_ARGS RUN_BATCH_BODY
-static void run_batch_baseline RUN_BATCH_ARGS RUN_BATCH_BODY
 
-/* One step between attitudes (w, x, y, z) (py_step). */
-static void step(double *s, double h, const double *qb, const double *qa, const double *w)
+/* The baseline build's batch: the scalar step on a private copy of the state. */
+static void run_batch_scalar RUN_BATCH_ARGS
 {
-    VState v;
-    v4 c0[3], c1[3];
+    double local[STATE_SIZE];                /* a private copy: no aliasing with the outputs */
+    double c[2][9];                          /* C at the step's ends; the end is reused */
     Weights wt = {NAN, 0.0, 0.0, 0.0};
-    vstate_load(s, &v);
-    rotation_columns(qb, c0);
-    rotation_columns(qa, c1);
-    vstep(&v, s, h, c0, c1, (v4){w[0], w[1], w[2], 0.0}, &wt);
-    vstate_store(&v, s);
+    memcpy(local, s, sizeof(local));
+    rotation(q_first, c[0]);
+    for (Py_ssize_t k = 0; k < n; k++) {
+        double *c0 = c[k & 1], *c1 = c[(k + 1) & 1];
+        double h = (double)(st[k] - before) / 1e9;         /* np.diff(...) / NS_PER_S */
+        double mean[3];
+        const double *rate = w + 3 * k;
+        if (prev != NULL) {                                 /* budget.mean_rates */
+            const double *p = k ? w + 3 * (k - 1) : prev;
+            for (int i = 0; i < 3; i++)
+                mean[i] = (p[i] + rate[i]) * 0.5;
+            rate = mean;
+        }
+        before = st[k];
+        rotation(att + 4 * k, c1);
+        step_c(local, h, c0, c1, rate, &wt);
+        const double *sg = local + S_SIGMA;
+        memcpy(total + 6 * k, sg, 6 * sizeof(double));
+        trace[k] = (sg[0] + sg[3]) + sg[5];
+        if (traces != NULL)
+            traces_now(local, traces + TERMS * k);
+    }
+    memcpy(s, local, sizeof(local));
 }
 
 /* -- the bound, four rows at a time (the element-wise operations of gchi.eigvalsh3 and
@@ -495,6 +697,43 @@ INLINE v4 finish4(const double *table, int points, v4 q, v4 p, v4 c)
     v4 v = ((1 - ta) * ((1 - tb) * t00 + tb * t01) + ta * ((1 - tb) * t10 + tb * t11));
     v4 bound = sqrt4(select4(live, e1, zero)) * v;
     return select4(live, select4(nan, zero + NAN, bound), zero);
+}
+
+/* cos_third4 on one value */
+static double cos_third(double theta)
+{
+    double x = theta / 3.0, y = x * x, c = COS_SERIES[COS_TERMS - 1];
+    for (int k = COS_TERMS - 2; k > 0; k--)
+        c = COS_SERIES[k] + y * c;
+    return 1.0 + y * c;
+}
+
+/* finish4 on one row, for the baseline build (the same operations: the same numbers), with
+ * cos_third below: the generic vector code costs twice as much where it is split. */
+static double finish_one(const double *table, int points, double q, double p, double c)
+{
+    static const double SQRT3 = 1.7320508075688772;          /* math.sqrt(3.0) */
+    double sn = 1.0 - c * c;
+    sn = sqrt(sn > 0.0 ? sn : 0.0);
+    double e1 = q + 2.0 * p * c;
+    double e3 = q - p * (c + SQRT3 * sn);                    /* 2 p cos(phi + 2 pi / 3) */
+    double e2 = 3.0 * q - e1 - e3;
+    if (!(e1 > 0))
+        return 0.0;
+    int scale = points - 1;
+    double ra = e2 / e1, rb = e3 / e1;
+    if (ra != ra || rb != rb)                                /* not finite: no index */
+        return NAN;
+    double fa = (ra < 0.0 ? 0.0 : (ra > 1.0 ? 1.0 : ra)) * scale;
+    double fb = (rb < 0.0 ? 0.0 : (rb > 1.0 ? 1.0 : rb)) * scale;
+    int ia = (int)fa, ib = (int)fb;
+    ia = ia < scale - 1 ? ia : scale - 1;
+    ib = ib < scale - 1 ? ib : scale - 1;
+    double ta = fa - ia, tb = fb - ib;
+    const double *t0 = table + ia * points + ib, *t1 = t0 + points;
+    double v = ((1 - ta) * ((1 - tb) * t0[0] + tb * t0[1])
+                + ta * ((1 - tb) * t1[0] + tb * t1[1]));
+    return sqrt(e1 > 0.0 ? e1 : 0.0) * v;
 }
 
 static void release_all(Py_buffer *b, int count)
@@ -654,7 +893,8 @@ INLINE void bound_finish_rows(const double *table, int points, const double *q, 
     }
 }
 
-/* -- the loops for each instruction set, and the choice (use_avx2, above) */
+/* -- the loops for each instruction set, and the choice (isa, above; the bound's loops gain
+ * nothing from AVX-512's registers and run their AVX2 build there) */
 
 #define PREP_ARGS (const double *b6, const double *off, const double *iso, double *q,       \
                    double *p, double *r, double *cov, Py_ssize_t n)
@@ -674,48 +914,57 @@ AVX2 static void finish_avx2 FINISH_ARGS
 }
 static void finish_baseline FINISH_ARGS
 {
-    bound_finish_rows(table, points, q, p, theta, out, clip, n);
+    for (Py_ssize_t a = 0; a < n; a += FINISH_TILE) {       /* the cosines first, as above */
+        Py_ssize_t m = n - a < FINISH_TILE ? n - a : FINISH_TILE;
+        double c[FINISH_TILE];
+        for (Py_ssize_t k = 0; k < m; k++)
+            c[k] = cos_third(theta[a + k]);
+        for (Py_ssize_t k = 0; k < m; k++) {
+            double v = finish_one(table, points, q[a + k], p[a + k], c[k]);
+            out[a + k] = clip && v > M_PI ? M_PI : v;        /* NaN stays NaN */
+        }
+    }
 }
 
 static void prep_dispatch PREP_ARGS
 {
-    (use_avx2 ? prep_avx2 : prep_baseline)(b6, off, iso, q, p, r, cov, n);
+    (isa != ISA_BASELINE ? prep_avx2 : prep_baseline)(b6, off, iso, q, p, r, cov, n);
 }
 
 static void finish_dispatch FINISH_ARGS
 {
-    (use_avx2 ? finish_avx2 : finish_baseline)(table, points, q, p, theta, out, clip, n);
+    (isa != ISA_BASELINE ? finish_avx2 : finish_baseline)(table, points, q, p, theta, out, clip,
+                                                          n);
 }
 
 static void run_batch RUN_BATCH_ARGS
 {
-    (use_avx2 ? run_batch_avx2 : run_batch_baseline)(s, st, before, q_first, att, w, prev,
-                                                     total, trace, traces, n);
+    static void (*const loops[ISA_COUNT]) RUN_BATCH_ARGS = {
+        run_batch_scalar, run_batch_avx2, run_batch_avx512};
+    loops[isa](s, st, before, q_first, att, w, prev, total, trace, traces, n);
 }
 
 PyDoc_STRVAR(isa_doc,
 "set_isa(name) -> str\n\n"
-"Run the loops with 'avx2' (if the CPU has it) or 'baseline'; None keeps the current choice.\n"
-"Returns the choice before the call (for the tests, which run both).");
+"Run the loops with 'avx512', 'avx2' (if the CPU has it) or 'baseline'; None keeps the\n"
+"current choice. Returns the choice before the call (for the tests, which run each).");
 
 static PyObject *py_set_isa(PyObject *self, PyObject *arg)
 {
     (void)self;
-    PyObject *before = PyUnicode_FromString(use_avx2 ? "avx2" : "baseline");
+    PyObject *before = PyUnicode_FromString(ISA_NAMES[isa]);
     if (before == NULL || arg == Py_None)
         return before;
     const char *name = PyUnicode_Check(arg) ? PyUnicode_AsUTF8(arg) : NULL;
-    if (name != NULL && strcmp(name, "baseline") == 0) {
-        use_avx2 = 0;
-    } else if (name != NULL && strcmp(name, "avx2") == 0 && HAS_AVX2()) {
-        use_avx2 = 1;
-    } else {
-        Py_DECREF(before);
-        PyErr_SetString(PyExc_ValueError,
-                        "budget kernel: set_isa takes 'baseline', or 'avx2' on a CPU with AVX2");
-        return NULL;
-    }
-    return before;
+    for (int which = 0; name != NULL && which < ISA_COUNT; which++)
+        if (strcmp(name, ISA_NAMES[which]) == 0 && isa_supported(which)) {
+            isa = which;
+            return before;
+        }
+    Py_DECREF(before);
+    PyErr_SetString(PyExc_ValueError, "budget kernel: set_isa takes 'baseline', or 'avx2' or "
+                    "'avx512' on a CPU that has it");
+    return NULL;
 }
 
 PyDoc_STRVAR(bound_prep_doc,
@@ -865,9 +1114,7 @@ static PyObject *py_summary(PyObject *self, PyObject *arg)
     (void)self;
     if (!get_state(arg, &view))
         return NULL;
-    VState v;
-    vstate_load((const double *)view.buf, &v);
-    vtraces(&v, (const double *)view.buf, out);
+    traces_now((const double *)view.buf, out);
     memcpy(out + TERMS, (const double *)view.buf + S_SIGMA, 6 * sizeof(double));
     PyBuffer_Release(&view);
     PyObject *t = PyTuple_New(TERMS + 6);
@@ -974,7 +1221,9 @@ static struct PyModuleDef module = {
 PyMODINIT_FUNC PyInit__budget(void)
 {
     init_series();
-    use_avx2 = HAS_AVX2() != 0;
+    for (int which = 0; which < ISA_COUNT; which++)
+        if (isa_supported(which))
+            isa = which;
     PyObject *m = PyModule_Create(&module);
     if (m != NULL && PyModule_AddIntConstant(m, "STATE_SIZE", STATE_SIZE) < 0) {
         Py_DECREF(m);
