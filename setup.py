@@ -17,7 +17,7 @@ setup(
     ext_modules=[Extension(f'ck_attitude_monitor.core.{name}',
                            [f'ck_attitude_monitor/core/{name}.c'],
                            extra_compile_args=flags, optional=True)
-                 for name, flags in (('_kernel', ['-O2']),
+                 for name, flags in (('_kernel', ['-O2', '-ffp-contract=off']),
                                      ('_budget', ['-O3', '-ffp-contract=off',
                                                   '-fno-math-errno']))],
     package_data={'ck_attitude_monitor.core': ['data/*.npz']},

@@ -16,8 +16,8 @@
  * (half the products a step); rounding only, ~1e-16 a step. The scalar form (the baseline
  * build: x86-64 without AVX2, ARM, where the compiler splits 256-bit vectors and the vector
  * form costs 3-4x as much) is the Python formulas in their order; every streaming step takes
- * it. The bound runs four rows at a time in the vector builds and row by row in the baseline,
- * the same operations. The CPU picks the build at import (set_isa for the tests); no FMA
+ * it. The bound's first half runs four rows at a time in every build, its second half so in
+ * the vector builds and row by row in the baseline, the same operations. The CPU picks the build at import (set_isa for the tests); no FMA
  * anywhere (-ffp-contract=off): the vector builds agree bit for bit, the bound in every build.
  *
  * All state lives in one float64 buffer (layout below, mirrored by budget.py): the parameters,
@@ -294,8 +294,9 @@ typedef long long v4i __attribute__((vector_size(32)));
 
 /* Which instruction set runs the loops: the best the CPU has of AVX-512 (VL: the same 256-bit
  * vectors with 32 registers, the budget's running sums stay in them), AVX2 and the baseline
- * (SSE2 on x86-64, NEON on ARM); all run the same element-wise operations, so the numbers are
- * the same (set_isa lets the tests run each). */
+ * (SSE2 on x86-64, NEON on ARM). The two vector builds run the same element-wise operations
+ * (the same numbers); the baseline runs the scalar step (the same to rounding) and the same
+ * bound (see the header; set_isa lets the tests run each). */
 enum { ISA_BASELINE, ISA_AVX2, ISA_AVX512, ISA_COUNT };
 static const char *const ISA_NAMES[ISA_COUNT] = {"baseline", "avx2", "avx512"};
 static int isa = ISA_BASELINE;
@@ -534,8 +535,9 @@ INLINE void vtraces(const VState *v, const double *s, double *tr)
 }
 
 /* n steps (py_batch): load the sums, run, store them; the total after each step into total
- * and its trace into trace, each term's trace into traces unless it is NULL. Compiled for AVX2 and for the baseline
- * (the same element-wise operations, no FMA: the same numbers). */
+ * and its trace into trace, each term's trace into traces unless it is NULL. Compiled for
+ * AVX-512 and AVX2 (the same element-wise operations, no FMA: the same numbers); the baseline
+ * build runs run_batch_scalar instead. */
 INLINE void run_steps(
     double *s, const long long *st, long long before, const double *q_first, const double *att,
     const double *w, const double *prev, double *total, double *trace, double *traces,
