@@ -268,6 +268,14 @@ def test_batch_equals_streaming_with_every_term_on(rng, monkeypatch, kernel, mod
     assert set(est.prediction().budget[1:]) != {0.0}
 
 
+def budget_rows(est, stamps, rates, batch: bool) -> np.ndarray:
+    """Feed a span in one batch or sample by sample; return phi2, bound, covariance, shares."""
+    if batch:
+        r = est.add_samples(stamps, rates)
+        return np.column_stack([r.phi2, r.bound_rad, r.covariance, r.budget])
+    return feed(est, stamps, rates, budget=True)[:, [6, 7] + list(range(9, 24))]
+
+
 def test_batch_equals_streaming_across_runtime_changes_and_a_bias_prior(rng, budget_path):
     """Parameter changes and a bias prior between batches: the same outputs as streaming."""
     cfg = EstimatorConfig(**ALL_ON)
@@ -283,12 +291,7 @@ def test_batch_equals_streaming_across_runtime_changes_and_a_bias_prior(rng, bud
                 est.set_config(changed)
             elif action == 'prior':
                 est.set_bias_prior((1e-4, 0.0, 3e-4))
-            if batch:
-                r = est.add_samples(stamps[a:b], rates[a:b])
-                rows.append(np.column_stack([r.phi2, r.bound_rad, r.covariance, r.budget]))
-            else:
-                part = feed(est, stamps[a:b], rates[a:b], budget=True)
-                rows.append(part[:, [6, 7] + list(range(9, 24))])
+            rows.append(budget_rows(est, stamps[a:b], rates[a:b], batch))
         outs.append(np.vstack(rows))
     np.testing.assert_allclose(outs[1], outs[0], rtol=1e-12, atol=1e-15)
 
@@ -303,12 +306,7 @@ def test_every_term_switched_off_keeps_what_they_left_in_batch_as_streaming(rng,
         for a, b in ((0, 600), (600, 1200)):
             if a:
                 est.set_config(EstimatorConfig())
-            if batch:
-                r = est.add_samples(stamps[a:b], rates[a:b])
-                rows.append(np.column_stack([r.phi2, r.bound_rad, r.covariance, r.budget]))
-            else:
-                part = feed(est, stamps[a:b], rates[a:b], budget=True)
-                rows.append(part[:, [6, 7] + list(range(9, 24))])
+            rows.append(budget_rows(est, stamps[a:b], rates[a:b], batch))
         outs.append(np.vstack(rows))
     np.testing.assert_allclose(outs[1], outs[0], rtol=1e-12, atol=1e-15)
     frozen = outs[1][-1, -5:]
