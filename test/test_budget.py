@@ -380,7 +380,7 @@ def test_bound_pass_writes_the_covariances_of_covariance_rows(rng, monkeypatch, 
     iso = rng.uniform(0.0, 1e-6, n)
     cov9 = np.empty((n, 9))
     bound = gchi.bound_iso_rows(0.99, b6, offset, iso, cov9)
-    assert np.array_equal(cov9, budget_module.covariance_rows(b6, offset, iso))
+    assert np.array_equal(cov9, gchi.covariance_rows(b6, offset, iso))
     assert np.array_equal(bound, gchi.bound_iso_rows(0.99, b6, offset, iso))
     assert np.all(bound > 0.0)
 

@@ -749,7 +749,7 @@ static const double EYE9[9] = {1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0};
 static const int FULL_FROM6[9] = {0, 1, 2, 1, 3, 4, 2, 4, 5};
 static const int SIX_OF9[6] = {0, 1, 2, 4, 5, 8};
 
-/* budget.covariance_rows of one row: row-major (offset + iso I) + the six entries b6 */
+/* gchi.covariance_rows of one row: row-major (offset + iso I) + the six entries b6 */
 static void cov9_row(const double *off, double iso, const double *b6, double *out)
 {
     for (int m = 0; m < 9; m++)

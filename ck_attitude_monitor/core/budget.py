@@ -50,7 +50,7 @@ from typing import Optional
 
 import numpy as np
 
-from .conventions import EYE9, FULL_FROM6, NS_PER_S, RAD_TO_DEG
+from .conventions import NS_PER_S, RAD_TO_DEG
 from .errors import ParameterError
 
 try:       # the compiled accumulators (_budget.c, built by setup.py): the same steps in C
@@ -631,10 +631,9 @@ class Budget:
         each, ``w`` ``(n, 3)`` the samples' rates and ``prev`` the rate before the first: each
         step's rate is the mean of its ends (:func:`mean_rates`), or the sample's when ``prev``
         is None. Returns ``(total, trace, traces)``: ``traces()`` gives each term's trace
-        after each step ``(n, 5)``, in
-        the order of ``TERMS[1:]`` (0 for a term not engaged), frozen traces included; the
-        compiled path computes them only when it is called, by running the steps again from the
-        state before them.
+        after each step ``(n, 5)``, in the order of ``TERMS[1:]`` (0 for a term not engaged),
+        frozen traces included; the compiled path computes them only when it is called, by
+        running the steps again from the state before them.
         """
         n = len(stamps)
         if not self.terms:                   # only what earlier settings left: constant
@@ -695,17 +694,6 @@ def _trace_of(six: np.ndarray) -> np.ndarray:
     trace = six[:, 0] + six[:, 3]
     trace += six[:, 5]
     return trace
-
-
-def covariance_rows(b6: np.ndarray, offset: np.ndarray, iso: np.ndarray) -> np.ndarray:
-    """Row-major ``(offset + iso I) + b6`` of each row ``(n, 9)`` (compiled if built)."""
-    offset = np.ascontiguousarray(offset, dtype=float).reshape(9)
-    if _ckernel is None:
-        return (offset.reshape(1, 9) + iso[:, None] * EYE9) + b6[:, FULL_FROM6]
-    out = np.empty((len(b6), 9))
-    _ckernel.cov9_iso(np.ascontiguousarray(b6, dtype=float), offset,
-                      np.ascontiguousarray(iso, dtype=float), out)
-    return out
 
 
 def full_from6(c: list) -> list:

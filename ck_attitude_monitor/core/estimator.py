@@ -51,8 +51,7 @@ import numpy as np
 
 from . import gchi
 from .bias_at_rest import BiasAtRest, BiasEstimate
-from .budget import (Budget, BudgetConfig, covariance_rows, full_from6, TERMS,
-                     VALID_RMS_DEG, VALID_VARIANCE)
+from .budget import Budget, BudgetConfig, full_from6, TERMS, VALID_RMS_DEG, VALID_VARIANCE
 from .conventions import EYE9, FULL_FROM6, NS_PER_S, RAD_TO_DEG, SIX_OF9
 from .errors import ParameterError
 from .integrator import AttitudeIntegrator, RateSemantics
@@ -843,7 +842,7 @@ class AttitudeEstimator:
             if by_bound:
                 return by_bound.pop()
             if white_iso is not None:
-                return covariance_rows(b6, *white_iso)
+                return gchi.covariance_rows(b6, *white_iso)
             return white_once() + b6[:, FULL_FROM6]
 
         def bound() -> np.ndarray:

@@ -248,15 +248,26 @@ def bound_iso_rows(p: float, b6: np.ndarray, offset: np.ndarray, iso: np.ndarray
 
     ``b6`` ``(n, 6)`` six entries, ``offset`` row-major ``(9,)``, ``iso`` ``(n,)``; the compiled
     loops if built, else numpy with the same arithmetic. With ``cov9`` ``(n, 9)`` the same
-    pass also writes the covariances there (``budget.covariance_rows``).
+    pass also writes the covariances there (:func:`covariance_rows`).
     """
     offset = np.ascontiguousarray(offset, dtype=float).reshape(9)
     if _ckernel is None:
-        white = offset.reshape(1, 9) + iso[:, None] * EYE9
+        full = covariance_rows(b6, offset, iso)
         if cov9 is not None:
-            cov9[:] = white + b6[:, FULL_FROM6]
-        return np.minimum(math.pi, bound_from_cov_rows(p, white[:, SIX_OF9] + b6))
+            cov9[:] = full
+        return np.minimum(math.pi, bound_from_cov_rows(p, full[:, SIX_OF9]))
     return _compiled_bound(p, b6, offset, iso, True, cov9)
+
+
+def covariance_rows(b6: np.ndarray, offset: np.ndarray, iso: np.ndarray) -> np.ndarray:
+    """Row-major ``(offset + iso I) + b6`` of each row ``(n, 9)`` (compiled if built)."""
+    offset = np.ascontiguousarray(offset, dtype=float).reshape(9)
+    if _ckernel is None:
+        return (offset.reshape(1, 9) + iso[:, None] * EYE9) + b6[:, FULL_FROM6]
+    out = np.empty((len(b6), 9))
+    _ckernel.cov9_iso(np.ascontiguousarray(b6, dtype=float), offset,
+                      np.ascontiguousarray(iso, dtype=float), out)
+    return out
 
 
 def _compiled_bound(p: float, b6, offset, iso, clip: bool, cov9) -> np.ndarray:
