@@ -228,6 +228,12 @@ class _Segment:
         self.tensor = [_Sum() for _ in range(6)]
 
 
+def _speeds_squared(rates: np.ndarray) -> np.ndarray:
+    """``|w|^2`` of each row (inf or NaN where a rate is)."""
+    with np.errstate(invalid='ignore', over='ignore'):
+        return np.einsum('ij,ij->i', rates, rates)
+
+
 _NO_BIAS = (0.0, 0.0, 0.0)
 _TENSOR_INDEX = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
 _ZERO33 = np.zeros((3, 3))
@@ -615,15 +621,16 @@ class AttitudeEstimator:
         """Per sample: -1 if it passes the order-independent checks, else a Reject index."""
         codes = np.full(len(stamps), -1, dtype=np.int8)
         limit2 = self.config.max_rate ** 2
+        speed2 = None
         if _rates_within is not None and rates.flags.c_contiguous:
             fast = _rates_within(rates, limit2)
         else:
-            with np.errstate(invalid='ignore', over='ignore'):
-                fast = np.einsum('ij,ij->i', rates, rates).max(initial=0.0) <= limit2
+            speed2 = _speeds_squared(rates)
+            fast = speed2.max(initial=0.0) <= limit2
         if fast and gyro.all() and stamps.all():
             return codes                  # the common case: all pass (NaN fails the <=)
-        with np.errstate(invalid='ignore', over='ignore'):
-            speed2 = np.einsum('ij,ij->i', rates, rates)
+        if speed2 is None:
+            speed2 = _speeds_squared(rates)
         order = list(Reject)
         # a finite rate so large that its square overflows is too fast, not non-finite
         finite = np.isfinite(speed2)
